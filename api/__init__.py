@@ -1,0 +1,1 @@
+"""Thin FastAPI routers, one module per service, plus ``api.main`` which mounts them all."""

@@ -1,0 +1,1 @@
+"""The ``laqa`` command line (typer + rich). One module per command group."""

@@ -1,0 +1,1 @@
+"""The long-horizon memory: Milvus collections of captioned, embedded, posed frames."""

@@ -1,0 +1,89 @@
+"""Start and stop a loopback Milvus Lite server.
+
+Milvus Lite locks its data directory to one process, so the embedded stack runs
+``milvus-lite server`` once and every process (API, workers, CLI) connects to it by URI, exactly as
+it would to a Milvus standalone deployment.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+
+def free_port() -> int:
+    """A TCP port that was free on loopback a moment ago."""
+    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def port_open(host: str, port: int, timeout_s: float = 0.2) -> bool:
+    with contextlib.suppress(OSError), socket.create_connection((host, port), timeout=timeout_s):
+        return True
+    return False
+
+
+@dataclass
+class MilvusLiteServer:
+    """A running ``milvus-lite server`` child process."""
+
+    data_dir: Path
+    port: int
+    host: str = "127.0.0.1"
+    process: subprocess.Popen[bytes] | None = None
+
+    @property
+    def uri(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def start(self, *, timeout_s: float = 60.0, log_path: Path | None = None) -> MilvusLiteServer:
+        """Spawn the server and wait until it accepts connections."""
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        exe = shutil.which("milvus-lite") or str(Path(sys.executable).with_name("milvus-lite"))
+        log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
+        cmd = [exe, "server", "--data-dir", str(self.data_dir), "--host", self.host]
+        cmd += ["--port", str(self.port)]
+        self.process = subprocess.Popen(  # noqa: S603
+            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(
+                    f"milvus-lite server exited with code {self.process.returncode} "
+                    f"(data dir {self.data_dir}, port {self.port})"
+                )
+            if port_open(self.host, self.port):
+                return self
+            time.sleep(0.1)
+        self.stop()
+        raise TimeoutError(f"milvus-lite server did not listen on {self.uri} in {timeout_s} s")
+
+    def stop(self, *, kill: bool = False, timeout_s: float = 15.0) -> None:
+        """Stop the server (SIGTERM, or SIGKILL with ``kill=True`` to simulate a crash)."""
+        proc = self.process
+        if proc is None or proc.poll() is not None:
+            return
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL if kill else signal.SIGTERM)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=timeout_s)
+
+    def __enter__(self) -> MilvusLiteServer:
+        return self.start() if self.process is None else self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

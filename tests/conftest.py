@@ -1,0 +1,101 @@
+"""Shared fixtures: real Milvus Lite server, real PostgreSQL / SQLite, the real embedding model.
+
+Domain-specific fixtures live in ``tests/<domain>/conftest.py``.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+
+PG_ADMIN_URL = os.environ.get("LAQA_TEST_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+
+
+@pytest.fixture(scope="session")
+def milvus_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
+    """One real ``milvus-lite server`` process for the whole test session, on a free port."""
+    from services.memory.server import MilvusLiteServer, free_port
+
+    data_dir = tmp_path_factory.mktemp("milvus")
+    server = MilvusLiteServer(data_dir=data_dir, port=free_port())
+    server.start(log_path=data_dir.parent / "milvus.log")
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def milvus_prefix() -> str:
+    """A collection prefix unique to one test, so tests sharing the server never collide."""
+    return "t" + uuid.uuid4().hex[:12]
+
+
+@pytest.fixture(scope="session")
+def embedder() -> object:
+    """The real default sentence-transformers model, loaded once."""
+    from services.embedding import Embedder
+
+    return Embedder()
+
+
+@pytest.fixture(scope="session")
+def pg_server_url() -> str:
+    """The admin URL of the real PostgreSQL server; skips nothing: CI starts the server."""
+    return PG_ADMIN_URL
+
+
+@pytest.fixture
+def pg_url(pg_server_url: str) -> Iterator[str]:
+    """A fresh, empty PostgreSQL database for one test, dropped afterwards."""
+    import sqlalchemy as sa
+
+    name = "laqa_t_" + uuid.uuid4().hex[:10]
+    admin = sa.create_engine(pg_server_url, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
+    url = pg_server_url.rsplit("/", 1)[0] + f"/{name}"
+    try:
+        yield url
+    finally:
+        with admin.connect() as conn:
+            conn.execute(
+                sa.text(
+                    "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                    "WHERE datname = :n AND pid <> pg_backend_pid()"
+                ),
+                {"n": name},
+            )
+            conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}"'))
+        admin.dispose()
+
+
+@pytest.fixture
+def sqlite_url(tmp_path: Path) -> str:
+    return f"sqlite:///{tmp_path / 'laqa.db'}"
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """Runs a test twice: once on a SQLite file, once on a fresh PostgreSQL database."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'laqa.db'}"
+    return request.getfixturevalue("pg_url")
+
+
+@pytest.fixture
+def settings(tmp_path: Path, milvus_server: object, milvus_prefix: str) -> object:
+    """Settings for an isolated embedded stack under tmp_path, on the shared Milvus server."""
+    from services.config import Settings
+
+    return Settings(
+        data_dir=tmp_path / "data",
+        milvus_uri=milvus_server.uri,  # type: ignore[attr-defined]
+        milvus_collection_prefix=milvus_prefix,
+    )
