@@ -1,0 +1,69 @@
+"""The allocation service: MemCen decisions for a fleet manager (`/allocate`).
+
+Run alone as ``uvicorn api.allocation:app``; ``api.main`` mounts ``router`` in the all-in-one app.
+Solves are CPU-bound and short (milliseconds to a second), so the routes are plain ``def``:
+FastAPI runs them in its thread pool and the event loop stays free.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from api.app_factory import create_app
+from api.errors import error_responses
+from services.allocation import service
+from services.allocation.schemas import (
+    AllocateRequest,
+    AllocateResponse,
+    PowerRequest,
+    RegionRequest,
+    RegionResponse,
+)
+
+router = APIRouter(tags=["allocation"])
+
+
+@router.post(
+    "/allocate",
+    response_model=AllocateResponse,
+    summary="Choose which UAVs upload their memory, and at what power",
+    responses=error_responses(422),
+)
+def allocate(body: AllocateRequest) -> AllocateResponse:
+    """Solve MemCen (problem P1) with the named solver, or problem Q when `mu` is given.
+
+    Every solver answers with the same fields. An instance where nothing fits answers
+    `selected: []` with `feasible: true`.
+    """
+    return service.allocate(body)
+
+
+@router.post(
+    "/allocate/power",
+    response_model=AllocateResponse,
+    summary="Re-allocate power for a fixed selected set under a new channel",
+    responses=error_responses(422),
+)
+def allocate_power(body: PowerRequest) -> AllocateResponse:
+    """Two-timescale operation: the set was chosen earlier, the channel changed."""
+    return service.allocate_power(body)
+
+
+@router.post(
+    "/allocate/region",
+    response_model=RegionResponse,
+    summary="Sweep μ of problem Q and return the accuracy–rate boundary",
+    responses=error_responses(422),
+)
+def allocate_region(body: RegionRequest) -> RegionResponse:
+    return service.allocate_region(body)
+
+
+@router.get("/allocate/solvers", summary="Names of the registered solvers")
+def list_solvers() -> dict[str, list[str]]:
+    from services.allocation.solvers import available_solvers
+
+    return {"solvers": available_solvers()}
+
+
+app = create_app("LAQA allocation", [router], description="MemCen resource allocation (§IV).")

@@ -1,0 +1,371 @@
+"""Ingestion service: register UAVs, upload frames and pilots, read frames, search the memory.
+
+Thin: each route validates its input, builds an ``IngestContext`` from the shared dependencies
+and calls one function of ``services.ingestion.service``.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, File, Form, Header, Query, Response, UploadFile
+from pydantic import ValidationError
+from sqlalchemy import text
+
+from api.app_factory import create_app
+from api.deps import (
+    BlobStoreDep,
+    CaptionerDep,
+    EmbedderDep,
+    MemoryStoreDep,
+    SessionDep,
+    SettingsDep,
+    memory_store_for,
+)
+from api.errors import error_responses
+from services.errors import AppError, BackendUnavailable, InvalidInput, PayloadTooLarge
+from services.ingestion import service
+from services.ingestion.images import decode_base64_image
+from services.ingestion.schemas import (
+    BatchFrame,
+    FrameBatchCreate,
+    FrameBatchResult,
+    FrameRead,
+    FrameResult,
+    FrameUploadMeta,
+    MemoryHitRead,
+    MemorySearchResult,
+    PilotBatchCreate,
+    RetryResult,
+    UavCreate,
+    UavRead,
+)
+
+router = APIRouter(tags=["ingestion"])
+
+IdempotencyKey = Annotated[
+    str | None,
+    Header(alias="Idempotency-Key", max_length=200, description="Replays return the same frame."),
+]
+
+
+def _context(store, embedder, blobs, settings, captioner) -> service.IngestContext:  # noqa: ANN001
+    return service.IngestContext(
+        store=store, embedder=embedder, blobs=blobs, settings=settings, captioner=captioner
+    )
+
+
+def _batch_items(frames: list[BatchFrame], max_bytes: int) -> list[service.FrameInput]:
+    items = []
+    for i, f in enumerate(frames):
+        image = None
+        if f.image_base64 is not None:
+            image = decode_base64_image(f.image_base64, max_bytes=max_bytes, field=f"frames[{i}]")
+        meta = f.model_dump(exclude={"image_base64"})
+        items.append(
+            service.FrameInput(
+                meta=service.FrameMeta.model_validate(meta), image=image, field=f"frames[{i}]"
+            )
+        )
+    return items
+
+
+def _results(outcomes: list[service.FrameOutcome]) -> FrameBatchResult:
+    return FrameBatchResult(
+        frames=[
+            FrameResult(
+                id=o.frame.id,
+                index=o.frame.index,
+                status=o.frame.status,
+                created=o.created,
+                error=o.frame.error,
+            )
+            for o in outcomes
+        ]
+    )
+
+
+@router.post(
+    "/uavs",
+    response_model=UavRead,
+    status_code=201,
+    summary="Register a UAV (idempotent: 200 when it already exists)",
+    responses=error_responses(422),
+)
+def register_uav(body: UavCreate, session: SessionDep, response: Response) -> UavRead:
+    uav, created = service.upsert_uav(session, data=body)
+    if not created:
+        response.status_code = 200
+    return UavRead.model_validate(uav)
+
+
+@router.get("/uavs", response_model=list[UavRead], summary="List registered UAVs")
+def list_uavs(session: SessionDep) -> list[UavRead]:
+    return [UavRead.model_validate(u) for u in service.list_uavs(session)]
+
+
+@router.get("/uavs/{uav_id}", response_model=UavRead, responses=error_responses(404))
+def get_uav(uav_id: str, session: SessionDep) -> UavRead:
+    return UavRead.model_validate(service.get_uav(session, uav_id))
+
+
+@router.post(
+    "/uavs/{uav_id}/frames",
+    response_model=FrameRead,
+    status_code=201,
+    summary="Upload one frame (multipart: JSON `metadata` + optional `image`) to the global memory",
+    responses=error_responses(404, 409, 413, 415, 422, 503),
+)
+async def upload_frame(
+    uav_id: str,
+    session: SessionDep,
+    settings: SettingsDep,
+    store: MemoryStoreDep,
+    embedder: EmbedderDep,
+    blobs: BlobStoreDep,
+    captioner: CaptionerDep,
+    response: Response,
+    metadata: Annotated[
+        str, Form(description='JSON: {"index", "time", "pose": [6], "caption"?, ...}')
+    ],
+    image: Annotated[UploadFile | None, File(description="PNG, JPEG or WebP")] = None,
+    idempotency_key: IdempotencyKey = None,
+) -> FrameRead:
+    try:
+        meta = FrameUploadMeta.model_validate(json.loads(metadata))
+    except json.JSONDecodeError as exc:
+        raise InvalidInput(
+            f"metadata is not valid JSON: {exc}", details={"field": "metadata"}
+        ) from exc
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"])
+        raise InvalidInput(
+            f"metadata.{where}: {err['msg']}", details={"field": f"metadata.{where}"}
+        ) from exc
+    data = None
+    if image is not None:
+        data = await image.read(settings.max_image_bytes + 1)
+        if len(data) > settings.max_image_bytes:
+            raise PayloadTooLarge(
+                f"image is over the limit of {settings.max_image_bytes} bytes",
+                details={"field": "image", "max_bytes": settings.max_image_bytes},
+            )
+    item = service.FrameInput(
+        meta=service.FrameMeta.model_validate(meta.model_dump(exclude={"round_id"})),
+        image=data,
+        field="metadata",
+    )
+    ctx = _context(store, embedder, blobs, settings, captioner)
+    from starlette.concurrency import run_in_threadpool
+
+    outcomes = await run_in_threadpool(
+        service.ingest_frames,
+        session,
+        ctx,
+        uav_id=uav_id,
+        items=[item],
+        target="global",
+        round_id=meta.round_id,
+        idempotency_key=idempotency_key,
+    )
+    if not outcomes[0].created:
+        response.status_code = 200
+    return FrameRead(**service.frame_views(session, [outcomes[0].frame])[0])
+
+
+@router.post(
+    "/uavs/{uav_id}/frames/batch",
+    response_model=FrameBatchResult,
+    status_code=201,
+    summary="Upload many frames (JSON, images as base64) to the global memory",
+    responses=error_responses(404, 409, 413, 415, 422, 503),
+)
+def upload_frames_batch(
+    uav_id: str,
+    body: FrameBatchCreate,
+    session: SessionDep,
+    settings: SettingsDep,
+    store: MemoryStoreDep,
+    embedder: EmbedderDep,
+    blobs: BlobStoreDep,
+    captioner: CaptionerDep,
+    response: Response,
+) -> FrameBatchResult:
+    ctx = _context(store, embedder, blobs, settings, captioner)
+    items = _batch_items(body.frames, settings.max_image_bytes)
+    outcomes = service.ingest_frames(
+        session, ctx, uav_id=uav_id, items=items, target="global", round_id=body.round_id
+    )
+    if all(o.frame.status == "stored" for o in outcomes):
+        # Milvus answers again: finish what earlier failures left behind.
+        service.retry_pending(session, ctx, statuses=("failed",), limit=settings.max_batch_frames)
+    if not any(o.created for o in outcomes):
+        response.status_code = 200
+    return _results(outcomes)
+
+
+@router.post(
+    "/uavs/{uav_id}/pilots",
+    response_model=FrameBatchResult,
+    status_code=201,
+    summary="Upload a round's pilot frames (candidate memory, not the global memory)",
+    responses=error_responses(404, 409, 413, 415, 422, 503),
+)
+def upload_pilots(
+    uav_id: str,
+    body: PilotBatchCreate,
+    session: SessionDep,
+    settings: SettingsDep,
+    store: MemoryStoreDep,
+    embedder: EmbedderDep,
+    blobs: BlobStoreDep,
+    captioner: CaptionerDep,
+    response: Response,
+) -> FrameBatchResult:
+    ctx = _context(store, embedder, blobs, settings, captioner)
+    items = _batch_items(body.frames, settings.max_image_bytes)
+    outcomes = service.ingest_frames(
+        session, ctx, uav_id=uav_id, items=items, target="candidate", round_id=body.round_id
+    )
+    if not any(o.created for o in outcomes):
+        response.status_code = 200
+    return _results(outcomes)
+
+
+@router.post(
+    "/frames/retry-pending",
+    response_model=RetryResult,
+    summary="Finish frames left pending or failed (Milvus or captioner was down)",
+    responses=error_responses(503),
+)
+def retry_pending_frames(
+    session: SessionDep,
+    settings: SettingsDep,
+    store: MemoryStoreDep,
+    embedder: EmbedderDep,
+    blobs: BlobStoreDep,
+    captioner: CaptionerDep,
+    max_attempts: Annotated[int, Query(ge=1, le=1000)] = service.MAX_ATTEMPTS,
+) -> RetryResult:
+    ctx = _context(store, embedder, blobs, settings, captioner)
+    rep = service.retry_pending(session, ctx, max_attempts=max_attempts)
+    return RetryResult(attempted=rep.attempted, stored=rep.stored, failed=rep.failed)
+
+
+@router.get("/frames/{frame_id}", response_model=FrameRead, responses=error_responses(404))
+def get_frame(frame_id: int, session: SessionDep) -> FrameRead:
+    frame = service.get_frame(session, frame_id)
+    return FrameRead(**service.frame_views(session, [frame])[0])
+
+
+@router.get(
+    "/frames/{frame_id}/image",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}, "image/jpeg": {}, "image/webp": {}}}}
+    | error_responses(404),
+    summary="The frame's image bytes",
+)
+def get_frame_image(frame_id: int, session: SessionDep, blobs: BlobStoreDep) -> Response:
+    from services.ingestion.images import IMAGE_FORMATS, sniff_format
+
+    frame = service.get_frame(session, frame_id)
+    if frame.image_sha256 is None:
+        raise service.NotFound(f"frame {frame_id} has no image", details={"field": "frame_id"})
+    data = blobs.get(frame.image_sha256)
+    return Response(data, media_type=IMAGE_FORMATS.get(sniff_format(data) or "", "image/png"))
+
+
+@router.get(
+    "/uavs/{uav_id}/frames", response_model=list[FrameRead], responses=error_responses(404)
+)
+def list_uav_frames(
+    uav_id: str,
+    session: SessionDep,
+    status: Literal["pending", "stored", "failed"] | None = None,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> list[FrameRead]:
+    frames = service.list_frames(session, uav_id=uav_id, status=status, offset=offset, limit=limit)
+    return [FrameRead(**v) for v in service.frame_views(session, frames)]
+
+
+@router.get(
+    "/memories",
+    response_model=MemorySearchResult,
+    summary="Search the memory: text (q), time window (t0, t1), UAV, memory version",
+    responses=error_responses(422, 503),
+)
+def search_memories(
+    store: MemoryStoreDep,
+    embedder: EmbedderDep,
+    q: Annotated[str | None, Query(max_length=1000)] = None,
+    uav_id: str | None = None,
+    t0: Annotated[float | None, Query(allow_inf_nan=False)] = None,
+    t1: Annotated[float | None, Query(allow_inf_nan=False)] = None,
+    max_round: Annotated[int | None, Query(ge=0)] = None,
+    k: Annotated[int, Query(ge=1, le=1000)] = 5,
+    collection: Literal["global", "candidate"] = "global",
+) -> MemorySearchResult:
+    if t0 is not None and t1 is not None and t1 < t0:
+        raise InvalidInput("t1 must be >= t0", details={"field": "t1"})
+    hits = service.search_memories(
+        store,
+        embedder,
+        q=q,
+        uav_id=uav_id,
+        t0=t0,
+        t1=t1,
+        max_round=max_round,
+        k=k,
+        collection=collection,
+    )
+    return MemorySearchResult(
+        hits=[
+            MemoryHitRead(
+                id=h.id,
+                score=h.score,
+                uav_id=h.uav_id,
+                round=h.round,
+                frame_index=h.frame_index,
+                time=h.time,
+                pose=h.pose,
+                caption=h.caption,
+            )
+            for h in hits
+        ]
+    )
+
+
+@router.get(
+    "/readyz",
+    summary="Readiness: the database and Milvus answer",
+    responses=error_responses(503),
+)
+def readyz(
+    session: SessionDep, settings: SettingsDep, embedder: EmbedderDep
+) -> dict[str, object]:
+    checks: dict[str, str] = {}
+    try:
+        session.execute(text("SELECT 1"))
+        checks["database"] = "ok"
+    except Exception as exc:  # noqa: BLE001 - reported, not raised
+        checks["database"] = f"error: {exc}"
+    try:
+        store = memory_store_for(settings, embedder.dim)
+        store.client.list_collections(timeout=5)
+        checks["milvus"] = "ok"
+    except (AppError, Exception) as exc:  # noqa: BLE001
+        checks["milvus"] = f"error: {getattr(exc, 'message', exc)}"
+    if any(v != "ok" for v in checks.values()):
+        raise BackendUnavailable("not ready: " + "; ".join(f"{k} {v}" for k, v in checks.items()),
+                                 details=checks)
+    return {"status": "ready", "checks": checks}
+
+
+app = create_app(
+    "LAQA ingestion",
+    [router],
+    description="UAV frames and pilots → captions → embeddings → the Milvus memory.",
+)

@@ -1,0 +1,174 @@
+"""Batch ingestion over HTTP vs raw embedding throughput of the same model, same captions.
+
+Starts a real Milvus Lite server and a real ``uvicorn api.ingestion:app`` subprocess on free
+ports with a temporary data directory, posts N frames with provided captions in batches, and
+measures ``Embedder.encode`` on the same captions in this process (before and after the HTTP
+run; the mean is the baseline). Target: HTTP frames/s >= 0.7 x raw embedding frames/s.
+
+    python benchmarks/ingest_throughput.py --frames 2000 --batch 250 [--plot out.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import httpx  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.progress import Progress  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from services.config import Settings  # noqa: E402
+from services.db.migrate import upgrade  # noqa: E402
+from services.embedding import Embedder  # noqa: E402
+from services.memory.server import MilvusLiteServer, free_port  # noqa: E402
+from services.stack import child_env, wait_http  # noqa: E402
+
+COLOURS = ["red", "white", "blue", "black", "silver", "yellow", "green", "grey"]
+THINGS = ["fire truck", "sedan", "delivery van", "pedestrian", "cyclist", "bus", "police car",
+          "pickup truck", "motorbike", "ambulance", "crane", "tractor"]
+PLACES = ["gas station", "roundabout", "highway bridge", "warehouse", "school", "parking lot",
+          "traffic light", "construction site", "river bank", "train station"]
+
+
+def captions(n: int, seed: int = 0) -> list[str]:
+    """Varied, caption-like sentences (what an onboard VLM would send)."""
+    rng = random.Random(seed)
+    out = []
+    for i in range(n):
+        a, b = rng.sample(THINGS, 2)
+        out.append(
+            f"frame {i}: a {rng.choice(COLOURS)} {a} near the {rng.choice(PLACES)}, "
+            f"and a {rng.choice(COLOURS)} {b} moving towards the {rng.choice(PLACES)}"
+        )
+    return out
+
+
+def frames(texts: list[str], start: int) -> list[dict]:
+    return [
+        {
+            "index": start + i,
+            "time": float(start + i),
+            "pose": [float(i % 100), float(i // 100), 30.0, 0.0, 0.0, 0.1],
+            "caption": t,
+            "payload_bits": 8_000_000,
+        }
+        for i, t in enumerate(texts)
+    ]
+
+
+def raw_embed_fps(embedder: Embedder, texts: list[str], batch: int) -> float:
+    """Frames/s of encoding ``texts`` in the same batches the HTTP run uses."""
+    t0 = time.perf_counter()
+    for s in range(0, len(texts), batch):
+        embedder.encode(texts[s : s + batch])
+    return len(texts) / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--batch", type=int, default=250)
+    ap.add_argument("--plot", type=Path, default=None, help="write a PNG bar chart here")
+    args = ap.parse_args()
+    console = Console()
+    texts = captions(args.frames)
+
+    with tempfile.TemporaryDirectory(prefix="laqa-bench-") as tmp:
+        tmp_path = Path(tmp)
+        milvus = MilvusLiteServer(data_dir=tmp_path / "milvus", port=free_port())
+        milvus.start(log_path=tmp_path / "milvus.log")
+        port = free_port()
+        settings = Settings(
+            data_dir=tmp_path / "data",
+            milvus_uri=milvus.uri,
+            milvus_collection_prefix="bench" + uuid.uuid4().hex[:8],
+            port=port,
+            max_batch_frames=max(1000, args.batch),
+        )
+        upgrade(settings.database_url)
+        env = child_env(settings)
+        env["LAQA_MAX_BATCH_FRAMES"] = str(settings.max_batch_frames)
+        log = open(tmp_path / "api.log", "ab")  # noqa: SIM115
+        api = subprocess.Popen(  # noqa: S603
+            [sys.executable, "-m", "uvicorn", "api.ingestion:app", "--host", "127.0.0.1",
+             "--port", str(port), "--log-level", "warning"],
+            env=env, stdout=log, stderr=subprocess.STDOUT,
+            cwd=Path(__file__).resolve().parents[1],
+        )
+        try:
+            url = f"http://127.0.0.1:{port}"
+            wait_http(f"{url}/healthz", timeout_s=180, process=api)
+            embedder = Embedder(settings.embedding_model, batch_size=settings.embedding_batch_size)
+            embedder.encode(texts[:64])  # warm-up
+            raw1 = raw_embed_fps(embedder, texts, args.batch)
+
+            with httpx.Client(base_url=url, timeout=300) as client:
+                client.post("/uavs", json={"id": "warmup"}).raise_for_status()
+                client.post("/uavs", json={"id": "bench"}).raise_for_status()
+                # warm-up: model load, collection creation, first SQL writes
+                warm = {"frames": frames(captions(64, seed=1), 0)}
+                client.post("/uavs/warmup/frames/batch", json=warm).raise_for_status()
+                t0 = time.perf_counter()
+                with Progress(console=console, transient=True) as progress:
+                    task = progress.add_task("HTTP batches", total=args.frames)
+                    for s in range(0, args.frames, args.batch):
+                        body = {"frames": frames(texts[s : s + args.batch], s)}
+                        r = client.post("/uavs/bench/frames/batch", json=body)
+                        r.raise_for_status()
+                        bad = [f for f in r.json()["frames"] if f["status"] != "stored"]
+                        if bad:
+                            raise SystemExit(f"frames not stored: {bad[:3]}")
+                        progress.advance(task, len(body["frames"]))
+                http_s = time.perf_counter() - t0
+                stored = len(client.get("/uavs/bench/frames", params={"limit": 1000}).json())
+            raw2 = raw_embed_fps(embedder, texts, args.batch)
+        finally:
+            api.terminate()
+            api.wait(timeout=30)
+            log.close()
+            milvus.stop()
+
+    http_fps = args.frames / http_s
+    raw_fps = 0.5 * (raw1 + raw2)
+    ratio = http_fps / raw_fps
+    table = Table(title=f"ingestion throughput: {args.frames} frames, batches of {args.batch}")
+    for col in ("measure", "frames/s"):
+        table.add_column(col)
+    table.add_row("raw Embedder.encode (mean of before/after)", f"{raw_fps:.1f}")
+    table.add_row("  before / after", f"{raw1:.1f} / {raw2:.1f}")
+    table.add_row("HTTP batch ingestion (SQL + blobs + embed + Milvus)", f"{http_fps:.1f}")
+    table.add_row("ratio HTTP / raw (target >= 0.70)", f"{ratio:.3f}")
+    console.print(table)
+    console.print(f"load average: {os.getloadavg()}; first page listed {stored} frames")
+    print(f"raw_fps={raw_fps:.1f} http_fps={http_fps:.1f} ratio={ratio:.3f}")
+    if args.plot is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3))
+        ax.bar(["raw embedding", "HTTP ingestion"], [raw_fps, http_fps], color=["grey", "C0"])
+        ax.axhline(0.7 * raw_fps, color="red", linestyle="--", label="0.7 x raw (target)")
+        ax.set_ylabel("frames / s")
+        ax.set_title(f"{args.frames} frames, ratio {ratio:.2f}")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+        console.print(f"plot: {args.plot}")
+
+
+if __name__ == "__main__":
+    main()

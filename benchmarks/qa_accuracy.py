@@ -1,0 +1,207 @@
+"""QA accuracy per question type on simulator scenarios: full memory vs M0 only (Remember).
+
+For each Town04 seed: generate the scenario, store every frame in a real Milvus Lite server
+(the initial-memory UAVs as round 0 = M0, the others as round 1), then answer the scenario's
+questions with the extractive agent — the same code path as ``/ask`` — once over the full memory
+and once over M0 only, and judge them with ``services.qa.scoring`` (presence exact, where within
+50 m in x–y, which as a subset of the true observers, when within a sighting window ± 5 s).
+The agent sees only the memory; ground truth is used by the judge alone.
+
+    python benchmarks/qa_accuracy.py --seeds 0 1 2 [--frames-per-uav 300] [--out DIR]
+
+Prints a table and JSON; writes ``qa_accuracy.json`` and ``qa_accuracy.png`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.progress import Progress  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from services.embedding import Embedder  # noqa: E402
+from services.memory.client import connect  # noqa: E402
+from services.memory.retriever import MemoryRetriever  # noqa: E402
+from services.memory.schemas import MemoryFilter, MemoryRecord  # noqa: E402
+from services.memory.server import MilvusLiteServer, free_port  # noqa: E402
+from services.memory.store import MemoryStore  # noqa: E402
+from services.qa.agent import answer_question  # noqa: E402
+from services.qa.scoring import QUESTION_TYPES, accuracy_by_type, judge, position_error_m  # noqa: E402
+from services.simulator.generate import generate_scenario  # noqa: E402
+
+console = Console(stderr=True)
+
+
+def embed_unique(embedder: Embedder, captions: list[str]) -> np.ndarray:
+    """Embeddings for ``captions``, computing each distinct caption once."""
+    uniq = list(dict.fromkeys(captions))
+    vecs = embedder.encode(uniq)
+    index = {c: i for i, c in enumerate(uniq)}
+    return vecs[[index[c] for c in captions]]
+
+
+def load_memory(store: MemoryStore, embedder: Embedder, scenario) -> int:
+    m0 = set(scenario.manifest.initial_memory_uavs)
+    frames = [f for f in scenario.frames if f.caption]
+    vecs = embed_unique(embedder, [f.caption for f in frames])
+    records = [
+        MemoryRecord.from_pose(
+            id=i + 1,
+            uav_id=f.uav_id,
+            round=0 if f.uav_id in m0 else 1,
+            frame_index=f.index,
+            time=f.time,
+            pose=f.pose,
+            caption=f.caption,
+            embedding=vecs[i],
+        )
+        for i, f in enumerate(frames)
+    ]
+    return store.upsert("global", records)
+
+
+def evaluate(retriever, questions, progress, task, top_k: int, max_rounds: int):
+    results, errors_m, latencies_ms = [], [], []
+    for q in questions:
+        ans = answer_question(retriever, q.question, top_k=top_k, max_rounds=max_rounds)
+        ok = judge(q.type, q.expected, ans)
+        results.append((q.type, ok))
+        latencies_ms.append(ans.latency_ms)
+        if q.type == "where" and q.expected.get("position") is not None:
+            err = position_error_m(ans.position, q.expected["position"])
+            if math.isfinite(err):
+                errors_m.append(err)
+        progress.advance(task)
+    return results, errors_m, latencies_ms
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--preset", default="town04")
+    ap.add_argument("--frames-per-uav", type=int, default=None, help="default: the preset's")
+    ap.add_argument("--top-k", type=int, default=5)
+    ap.add_argument("--max-rounds", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    embedder = Embedder()
+    tmp = Path(tempfile.mkdtemp(prefix="laqa-qa-acc-"))
+    conditions = {"full": [], "m0_only": []}
+    where_err = {"full": [], "m0_only": []}
+    lat = {"full": [], "m0_only": []}
+    per_seed = []
+    with MilvusLiteServer(data_dir=tmp / "milvus", port=free_port()) as server:
+        client = connect(uri=server.uri)
+        for seed in args.seeds:
+            t0 = time.perf_counter()
+            scenario = generate_scenario(
+                args.preset, seed=seed, frames_per_uav=args.frames_per_uav
+            )
+            store = MemoryStore(client, dim=embedder.dim, prefix="qaacc" + uuid.uuid4().hex[:8])
+            store.ensure_collections()
+            n = load_memory(store, embedder, scenario)
+            load_s = time.perf_counter() - t0
+            qs = scenario.questions
+            views = {
+                "full": MemoryRetriever(store, embedder),
+                "m0_only": MemoryRetriever(store, embedder, base_filter=MemoryFilter(max_round=0)),
+            }
+            row = {"seed": seed, "frames": n, "questions": len(qs), "load_s": round(load_s, 1)}
+            with Progress(console=console, transient=True) as progress:
+                for name, retriever in views.items():
+                    task = progress.add_task(f"seed {seed} {name}", total=len(qs))
+                    res, errs, lats = evaluate(
+                        retriever, qs, progress, task, args.top_k, args.max_rounds
+                    )
+                    conditions[name] += res
+                    where_err[name] += errs
+                    lat[name] += lats
+                    acc = accuracy_by_type(res)
+                    row[name] = {k: round(v.accuracy, 4) for k, v in acc.items()}
+            per_seed.append(row)
+            store.drop_collections()
+            console.print(f"seed {seed}: {n} frames, {len(qs)} questions, {row}")
+
+    summary = {}
+    for name, res in conditions.items():
+        acc = accuracy_by_type(res)
+        errs = where_err[name]
+        summary[name] = {
+            "accuracy": {k: round(v.accuracy, 4) for k, v in acc.items()},
+            "n": {k: v.n for k, v in acc.items()},
+            "where_error_m": {
+                "n_answered": len(errs),
+                "median": round(statistics.median(errs), 2) if errs else None,
+                "mean": round(statistics.fmean(errs), 2) if errs else None,
+            },
+            "latency_ms_p50": round(statistics.median(lat[name]), 1) if lat[name] else None,
+        }
+    out = {
+        "preset": args.preset,
+        "seeds": args.seeds,
+        "frames_per_uav": args.frames_per_uav,
+        "top_k": args.top_k,
+        "max_rounds": args.max_rounds,
+        "summary": summary,
+        "per_seed": per_seed,
+        "load_avg_1m": os.getloadavg()[0],
+    }
+    (args.out / "qa_accuracy.json").write_text(json.dumps(out, indent=1))
+
+    table = Table(title=f"QA accuracy ({args.preset}, seeds {args.seeds}, extractive)")
+    table.add_column("memory")
+    for t in (*QUESTION_TYPES, "all"):
+        table.add_column(t)
+    table.add_column("where err median (m)")
+    for name, s in summary.items():
+        table.add_row(
+            name,
+            *(f"{s['accuracy'].get(t, float('nan')):.3f}" for t in (*QUESTION_TYPES, "all")),
+            str(s["where_error_m"]["median"]),
+        )
+    Console().print(table)
+    print(json.dumps(out["summary"], indent=1))
+    _plot(summary, args.out / "qa_accuracy.png", args)
+
+
+def _plot(summary: dict, path: Path, args: argparse.Namespace) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    types = [*QUESTION_TYPES, "all"]
+    x = np.arange(len(types))
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for i, (name, s) in enumerate(summary.items()):
+        vals = [s["accuracy"].get(t, float("nan")) for t in types]
+        ax.bar(x + (i - 0.5) * 0.38, vals, 0.38, label=name.replace("_", " "))
+    ax.set_xticks(x, types)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("accuracy")
+    ax.set_title(f"Extractive /ask accuracy, {args.preset} seeds {args.seeds}")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    console.print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,101 @@
+"""``laqa demo``: the README's main job — one collection round end to end, then QA."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+
+def _table(result: Any) -> Any:
+    from rich.table import Table
+
+    from services.demo.evaluation import PAPER_TOWN04
+
+    t = Table(title=f"Round {result.round_id}: {result.questions} questions, M0 = "
+              f"{', '.join(result.initial_memory) or '∅'}")
+    t.add_column("method")
+    t.add_column("QA accuracy", justify="right")
+    t.add_column("paper (Town04)", justify="right", style="dim")
+    t.add_column("sum GAE score", justify="right")
+    t.add_column("UAVs", justify="right")
+    t.add_column("sum rate (Mbps)", justify="right")
+    t.add_column("selected")
+    for m in result.methods:
+        paper = PAPER_TOWN04.get(m.name)
+        t.add_row(
+            m.name,
+            "–" if m.qa_accuracy is None else f"{100 * m.qa_accuracy:.1f} %",
+            "–" if paper is None else f"{paper:.1f} %",
+            "–" if m.name == "Remember" else f"{m.sum_score:.1f}",
+            "–" if m.name == "Remember" else str(len(m.selected)),
+            "–" if m.name == "Remember" else f"{m.sum_rate_bps / 1e6:.2f}",
+            ", ".join(m.selected) or "–",
+        )
+    return t
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("demo")
+    def demo(
+        seed: Annotated[int, typer.Option(help="Scenario seed.")] = 7,
+        data_dir: Annotated[
+            Path | None, typer.Option("--data-dir", help="Where everything goes (default: new).")
+        ] = None,
+        uavs: Annotated[int, typer.Option(min=2, max=50, help="Fleet size K.")] = 10,
+        frames: Annotated[
+            int | None, typer.Option(min=10, help="Frames per UAV (default: the preset's).")
+        ] = None,
+        preset: Annotated[str, typer.Option(help="Simulator preset.")] = "town04",
+        solver: Annotated[str, typer.Option(help="MemCen solver of the round.")] = "pso",
+    ) -> None:
+        """Simulate a Town04-like scenario, run one round through the real services, answer
+        its questions for MemCen and every baseline, and print the comparison."""
+        from rich.console import Console
+        from rich.live import Live
+        from rich.table import Table
+
+        from services.demo.pipeline import run_demo
+
+        console = Console()
+        root = data_dir or Path(tempfile.mkdtemp(prefix="laqa-demo-"))
+        console.print(f"[bold]data dir:[/bold] {root}")
+        rows: dict[str, list[str]] = {}
+        t_start = time.perf_counter()
+
+        def render() -> Table:
+            t = Table(title="laqa demo", show_edge=False)
+            t.add_column("stage")
+            t.add_column("status")
+            t.add_column("time", justify="right")
+            for name, (status, secs) in rows.items():
+                t.add_row(name, status, secs)
+            return t
+
+        with Live(render(), console=console, refresh_per_second=4, transient=False) as live:
+
+            def hook(stage: str, event: str, info: dict[str, Any]) -> None:
+                if event == "start":
+                    rows[stage] = ["running…", ""]
+                elif event == "done":
+                    rows[stage] = ["[green]done[/green]", f"{info['seconds']:.1f} s"]
+                else:
+                    detail = ", ".join(f"{k}={_fmt(v)}" for k, v in info.items())
+                    rows.setdefault(stage, ["", ""])[0] = f"running… {detail}"
+                live.update(render())
+
+            result = run_demo(
+                root, seed=seed, uavs=uavs, frames=frames, preset=preset, solver=solver, hook=hook
+            )
+        console.print(_table(result))
+        console.print(f"decision map: {result.map_png}")
+        console.print(f"ground truth: {root / 'scenario' / 'objects.json'}")
+        console.print(f"query the memory: laqa ask --data-dir {root} \"Is there a fire truck?\"")
+        console.print(f"[bold]total {time.perf_counter() - t_start:.1f} s[/bold]")
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else str(v)

@@ -1,0 +1,90 @@
+"""``laqa up``: run the embedded stack (or one service) on loopback until Ctrl-C / SIGTERM."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("up")(up)
+
+
+def up(
+    service: Annotated[
+        str,
+        typer.Option(
+            help="all (every router + a worker), one of ingestion|qa|allocation|gae|orchestrator, "
+            "or worker",
+        ),
+    ] = "all",
+    data_dir: Annotated[
+        Path | None, typer.Option(help="Data directory (default LAQA_DATA_DIR or ~/.laqa)")
+    ] = None,
+    host: Annotated[str | None, typer.Option(help="API host (default LAQA_HOST)")] = None,
+    port: Annotated[int | None, typer.Option(help="API port (default LAQA_PORT, 8000)")] = None,
+    milvus_port: Annotated[
+        int | None, typer.Option(help="Milvus Lite port (default LAQA_MILVUS_PORT, 19530)")
+    ] = None,
+    worker: Annotated[bool, typer.Option(help="Start a Celery worker with --service all")] = True,
+) -> None:
+    """Start the Milvus Lite server, migrate the database, serve the API, run a worker."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from services.config import Settings
+    from services.stack import SERVICES, Stack
+
+    console = Console()
+    if service not in ("all", "worker", *SERVICES):
+        raise typer.BadParameter(
+            f"must be all, worker or one of {', '.join(SERVICES)}", param_hint="--service"
+        )
+    overrides: dict[str, Any] = {}
+    if data_dir is not None:
+        overrides["data_dir"] = data_dir
+    if host is not None:
+        overrides["host"] = host
+    if port is not None:
+        overrides["port"] = port
+    if milvus_port is not None:
+        overrides["milvus_port"] = milvus_port
+    settings = Settings(**overrides)
+
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stack = Stack(settings, service=service, worker=worker)
+    try:
+        with console.status(f"starting the LAQA stack ({service}) in {settings.data_dir} …"):
+            stack.start()
+        table = Table(title=f"LAQA stack ({service}) — Ctrl-C to stop")
+        for col in ("component", "pid", "where", "note"):
+            table.add_column(col)
+        for row in stack.rows():
+            table.add_row(*row)
+        console.print(table)
+        for note in stack.notes:
+            console.print(f"[dim]{note}[/dim]")
+        dead = stack.wait(stop.is_set)
+        if dead is not None:
+            console.print(
+                f"[red]{dead.name} exited with code {dead.process.returncode}; "
+                f"see {dead.log_path}. Stopping the stack.[/red]"
+            )
+    finally:
+        console.print("stopping …")
+        stack.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        console.print("stopped.")
+    if stop.is_set():
+        return
+    raise typer.Exit(code=1)

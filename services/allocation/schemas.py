@@ -1,0 +1,195 @@
+"""Request/response models of `/allocate`, `/allocate/power` and `/allocate/region` (pydantic v2).
+
+The same models serve the HTTP API and `laqa allocate --json`, so both print the same JSON.
+Structural checks (types, signs, NaN) live here; checks that need the whole instance (square
+gains, K matching, deadline vs pilot time, duplicate ids, K cap) are in `service.py` and the
+`Instance` constructor, all reported as 422 with the field named.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from services.errors import InvalidInput
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+EXAMPLE_REQUEST: dict[str, Any] = {
+    "uavs": [
+        {"id": "uav-01", "qom": 0.6, "eta": 0.1, "payload_bits": 1.68e9, "pilot_bits": 1.6e7},
+        {"id": "uav-02", "qom": 0.8, "eta": 0.3, "payload_bits": 1.68e9, "pilot_bits": 1.6e7},
+    ],
+    "channel": {"gains": [[1e-9, 2e-12], [3e-12, 8e-10]]},
+    "bandwidth_hz": 1e7,
+    "noise_power_w": 1e-10,
+    "deadline_s": 600,
+    "pilot_time_s": 2.1,
+    "p_max_w": 0.1,
+    "p_sum_w": 0.3,
+    "solver": "pso",
+}
+
+
+class UavIn(BaseModel):
+    """One candidate UAV: its memory value and sizes; optional values some baselines need."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    id: str = Field(min_length=1, max_length=200, examples=["uav-01"])
+    qom: NonNeg = Field(description="Quality of memory from the GAE exam.", examples=[0.6])
+    eta: NonNeg = Field(default=1.0, description="Task weight η_k.", examples=[0.1])
+    payload_bits: NonNeg = Field(description="Full candidate memory size S_k.", examples=[1.68e9])
+    pilot_bits: NonNeg = Field(default=0.0, description="Pilot already uploaded, S̃_k.")
+    coverage_m2: NonNeg | None = Field(default=None, description="Sensed area (SenCen).")
+    similarity: Finite | None = Field(
+        default=None, description="Similarity to the existing memory (SemCom ranks ascending)."
+    )
+    gae_score: NonNeg | None = Field(default=None, description="Raw GAE score (Greedy).")
+
+
+class ComplexVector(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    real: list[Finite]
+    imag: list[Finite]
+
+    @model_validator(mode="after")
+    def _same_length(self) -> ComplexVector:
+        if len(self.real) != len(self.imag) or not self.real:
+            raise ValueError("real and imag must be non-empty and of equal length")
+        return self
+
+
+class ChannelIn(BaseModel):
+    """Either effective gains (K×K, gains[k][j] = I_kj, diagonal H_k) or channel vectors."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    gains: list[list[NonNeg]] | None = None
+    vectors: list[ComplexVector] | None = Field(
+        default=None, description="One complex channel vector per UAV (N antennas each)."
+    )
+    receiver: Literal["mrc", "irc"] = "mrc"
+
+    @model_validator(mode="after")
+    def _one_form(self) -> ChannelIn:
+        if (self.gains is None) == (self.vectors is None):
+            raise ValueError("give exactly one of 'gains' or 'vectors'")
+        if self.gains is not None:
+            k = len(self.gains)
+            if any(len(row) != k for row in self.gains):
+                raise ValueError(f"gains must be a square K×K matrix ({k} rows)")
+        if self.vectors is not None and len({len(v.real) for v in self.vectors}) > 1:
+            raise ValueError("all channel vectors must have the same length N")
+        return self
+
+
+def _first_non_finite(value: Any, path: str) -> str | None:
+    if isinstance(value, float) and not math.isfinite(value):
+        return path
+    if isinstance(value, dict):
+        for key, item in value.items():
+            found = _first_non_finite(item, f"{path}.{key}" if path else str(key))
+            if found:
+                return found
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            found = _first_non_finite(item, f"{path}[{i}]")
+            if found:
+                return found
+    return None
+
+
+class AllocateRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_REQUEST]})
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_nan(cls, data: Any) -> Any:
+        """Reject NaN/inf up front with the path named.
+
+        Raised as InvalidInput, not ValueError, on purpose: pydantic would copy the NaN into
+        the error body, which JSON cannot carry; an AppError passes through validation and is
+        rendered by the one error handler as a 422 naming the field.
+        """
+        found = _first_non_finite(data, "")
+        if found:
+            raise InvalidInput(f"{found}: must be finite (no NaN/inf)", details={"field": found})
+        return data
+
+    uavs: list[UavIn]
+    channel: ChannelIn
+    bandwidth_hz: Positive
+    noise_power_w: Positive
+    deadline_s: Positive
+    pilot_time_s: NonNeg | None = Field(
+        default=None, description="T_Pilot; computed by eq. (pilot-overhead) when absent."
+    )
+    p_max_w: Positive
+    p_sum_w: Positive
+    solver: str = Field(default="pso", examples=["pso", "exact", "waterfilling", "comcen"])
+    mu: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = Field(
+        default=None, description="When set, solve problem Q: max μΨ̄ + (1−μ)R̄."
+    )
+    options: dict[str, Any] = Field(
+        default_factory=dict, description="Solver options, e.g. {'beta': 0.5} for pso."
+    )
+
+
+class PowerRequest(AllocateRequest):
+    """Two-timescale re-allocation: the selected set is fixed, the channel is new."""
+
+    selected: list[str] = Field(description="UAV ids whose uploads must complete.")
+    mode: Literal["min", "max"] = Field(
+        default="min", description="min: minimal powers; max: sum-rate-maximising powers."
+    )
+
+
+class RegionRequest(AllocateRequest):
+    mus: list[Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]] | None = Field(
+        default=None, max_length=101, description="μ values (default 0, 0.1, …, 1)."
+    )
+
+
+class AllocateResponse(BaseModel):
+    """The decision, per UAV id, plus totals and solver diagnostics."""
+
+    selected: list[str]
+    x: dict[str, float]
+    power_w: dict[str, float]
+    sinr: dict[str, float]
+    rate_bps: dict[str, float]
+    objective: float = Field(description="Σ η·QoM over the selected UAVs.")
+    delivered_objective: float = Field(description="Σ η·QoM over the UAVs that complete.")
+    sum_rate_bps: float
+    min_rate_bps: float = Field(description="Smallest rate among the selected UAVs (0 if none).")
+    upload_time_s: dict[str, float | None] = Field(
+        description="Per selected UAV: T_Pilot + remaining payload / rate (None if rate is 0)."
+    )
+    feasible: bool
+    delivered: list[str] = Field(description="UAVs whose rate completes their upload.")
+    pilot_time_s: float
+    solver: str
+    solve_time_s: float
+    warnings: list[str] = Field(default_factory=list)
+    diagnostics: dict[str, Any] = Field(default_factory=dict)
+
+
+class RegionPoint(BaseModel):
+    mu: float
+    selected: list[str]
+    objective: float
+    sum_rate_bps: float
+    psi_bar: float
+    rate_bar: float
+    q_value: float
+
+
+class RegionResponse(BaseModel):
+    points: list[RegionPoint]
+    solve_time_s: float

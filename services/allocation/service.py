@@ -1,0 +1,233 @@
+"""The allocation service: request models in, response models out, no HTTP.
+
+`allocate`, `allocate_power` and `allocate_region` are what `api/allocation.py` and
+`laqa allocate` call. They build one validated `Instance` from the request (computing gains
+from channel vectors when given), run the solver, and express the decision per UAV id.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from services.allocation.channel import effective_gains
+from services.allocation.feasibility import min_power
+from services.allocation.power import max_rate_power
+from services.allocation.problem import Decision, Instance, evaluate, make_decision
+from services.allocation.schemas import (
+    AllocateRequest,
+    AllocateResponse,
+    PowerRequest,
+    RegionPoint,
+    RegionRequest,
+    RegionResponse,
+)
+from services.allocation.solvers import solve
+from services.allocation.tradeoff import solve_q, sweep
+from services.config import Settings, get_settings
+from services.errors import InvalidInput
+
+_FIELD_NAMES = {
+    "ids": "uavs[].id",
+    "gains": "channel.gains",
+    "qom": "uavs[].qom",
+    "eta": "uavs[].eta",
+    "payload_bits": "uavs[].payload_bits",
+    "pilot_bits": "uavs[].pilot_bits",
+    "coverage_m2": "uavs[].coverage_m2",
+    "similarity": "uavs[].similarity",
+    "gae_score": "uavs[].gae_score",
+}
+
+
+def _optional(values: list[float | None], name: str) -> np.ndarray | None:
+    if all(v is None for v in values):
+        return None
+    if any(v is None for v in values):
+        raise InvalidInput(
+            f"uavs[].{name}: give it for every UAV or for none", details={"field": name}
+        )
+    return np.array(values, dtype=np.float64)
+
+
+def build_instance(req: AllocateRequest, settings: Settings | None = None) -> Instance:
+    """Validated Instance from a request; InvalidInput names the request field at fault."""
+    settings = settings or get_settings()
+    k = len(req.uavs)
+    if k > settings.max_uavs:
+        raise InvalidInput(
+            f"uavs: {k} UAVs exceed the limit of {settings.max_uavs} (max_uavs)",
+            details={"field": "uavs", "limit": settings.max_uavs},
+        )
+    ch = req.channel
+    if ch.vectors is not None:
+        if len(ch.vectors) != k:
+            raise InvalidInput(
+                f"channel.vectors: {len(ch.vectors)} vectors for {k} UAVs",
+                details={"field": "channel.vectors"},
+            )
+        h = np.array([np.asarray(v.real) + 1j * np.asarray(v.imag) for v in ch.vectors])
+        gains = effective_gains(h, ch.receiver, req.noise_power_w) if k else np.zeros((0, 0))
+    else:
+        gains = np.array(ch.gains, dtype=np.float64).reshape(len(ch.gains), -1) if k else None
+        if gains is None:
+            gains = np.zeros((0, 0))
+    u = req.uavs
+    try:
+        return Instance(
+            ids=tuple(x.id for x in u),
+            qom=[x.qom for x in u],
+            eta=[x.eta for x in u],
+            payload_bits=[x.payload_bits for x in u],
+            pilot_bits=[x.pilot_bits for x in u],
+            gains=gains,
+            bandwidth_hz=req.bandwidth_hz,
+            noise_power_w=req.noise_power_w,
+            deadline_s=req.deadline_s,
+            p_max_w=req.p_max_w,
+            p_sum_w=req.p_sum_w,
+            pilot_time_s=req.pilot_time_s,
+            coverage_m2=_optional([x.coverage_m2 for x in u], "coverage_m2"),
+            similarity=_optional([x.similarity for x in u], "similarity"),
+            gae_score=_optional([x.gae_score for x in u], "gae_score"),
+            mu=req.mu,
+        )
+    except InvalidInput as exc:
+        field = (exc.details or {}).get("field") if isinstance(exc.details, dict) else None
+        if field in _FIELD_NAMES:
+            message = exc.message.replace(f"{field}:", f"{_FIELD_NAMES[field]}:", 1)
+            details = {**exc.details, "field": _FIELD_NAMES[field]}
+            raise InvalidInput(message, details=details) from None
+        raise
+
+
+def _jsonable(value: Any) -> Any:
+    """Diagnostics as plain JSON: numpy → Python, non-finite floats → None."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    return value
+
+
+def to_response(instance: Instance, decision: Decision) -> AllocateResponse:
+    """Express a Decision per UAV id with rates, upload times and totals."""
+    ids = instance.ids
+    sinr, rate = evaluate(instance, decision.power_w) if instance.k else (np.zeros(0),) * 2
+    sel = decision.selected
+    done = np.zeros(instance.k, dtype=bool)
+    for i in decision.diagnostics.get("delivered", []):
+        done[int(i)] = True
+    remaining_bits = instance.payload_bits - instance.pilot_bits
+    upload: dict[str, float | None] = {}
+    for i in np.flatnonzero(sel):
+        if remaining_bits[i] <= 0:
+            upload[ids[i]] = float(instance.pilot_time_s)
+        elif rate[i] > 0:
+            upload[ids[i]] = float(instance.pilot_time_s + remaining_bits[i] / rate[i])
+        else:
+            upload[ids[i]] = None
+    diag = dict(decision.diagnostics)
+    diag.pop("delivered", None)  # given per id in `delivered`
+    warnings = [str(w) for w in diag.pop("warnings", [])]
+    if not decision.feasible:
+        warnings.append("not every selected upload completes by the deadline with these powers")
+    diag.setdefault("iterations", 0)
+    x = decision.x
+    diag.setdefault("zero_one_residual", float(np.sum(x * (1 - x))))
+    return AllocateResponse(
+        selected=[ids[i] for i in np.flatnonzero(sel)],
+        x={ids[i]: float(x[i]) for i in range(instance.k)},
+        power_w={ids[i]: float(decision.power_w[i]) for i in range(instance.k)},
+        sinr={ids[i]: float(sinr[i]) for i in range(instance.k)},
+        rate_bps={ids[i]: float(rate[i]) for i in range(instance.k)},
+        objective=float(instance.weights[sel].sum()),
+        delivered_objective=float(instance.weights[done].sum()),
+        sum_rate_bps=float(rate.sum()),
+        min_rate_bps=float(rate[sel].min()) if sel.any() else 0.0,
+        upload_time_s=upload,
+        feasible=bool(decision.feasible),
+        delivered=[ids[i] for i in np.flatnonzero(done)],
+        pilot_time_s=float(instance.pilot_time_s),
+        solver=decision.solver,
+        solve_time_s=float(decision.solve_time_s),
+        warnings=warnings,
+        diagnostics=_jsonable(diag),
+    )
+
+
+def allocate(req: AllocateRequest, settings: Settings | None = None) -> AllocateResponse:
+    """Solve problem P1 with `req.solver`, or problem Q when `req.mu` is set."""
+    instance = build_instance(req, settings)
+    if req.mu is not None:
+        decision = solve(instance, "tradeoff", mu=req.mu)
+    else:
+        decision = solve(instance, req.solver, **req.options)
+    return to_response(instance, decision)
+
+
+def allocate_power(req: PowerRequest, settings: Settings | None = None) -> AllocateResponse:
+    """Fixed selected set, new channel: minimal (mode "min") or rate-maximising powers.
+
+    If the set no longer fits, the lowest-weight members are dropped until it does; the
+    response keeps the requested set as `selected`, reports `feasible: false` and names the
+    dropped UAVs in diagnostics, so the fleet manager decides.
+    """
+    t0 = time.perf_counter()
+    instance = build_instance(req, settings)
+    index = {u: i for i, u in enumerate(instance.ids)}
+    unknown = [u for u in req.selected if u not in index]
+    if unknown:
+        raise InvalidInput(
+            f"selected: unknown UAV ids {unknown}", details={"field": "selected", "ids": unknown}
+        )
+    if len(set(req.selected)) != len(req.selected):
+        raise InvalidInput("selected: duplicate UAV ids", details={"field": "selected"})
+    mask = np.zeros(instance.k, dtype=bool)
+    mask[[index[u] for u in req.selected]] = True
+    keep = mask.copy()
+    dropped: list[str] = []
+    p = min_power(instance, keep)
+    w = instance.weights
+    while p is None:
+        members = np.flatnonzero(keep)
+        worst = members[np.argmin(w[members])]
+        keep[worst] = False
+        dropped.append(instance.ids[worst])
+        p = min_power(instance, keep)
+    if req.mode == "max":
+        p = max_rate_power(instance, keep, deliver=keep, start_power_w=p)
+    decision = make_decision(
+        instance, mask, p, diagnostics={"mode": req.mode, "dropped": dropped, "iterations": 1}
+    )
+    from services.allocation.problem import delivered
+
+    got = delivered(instance, p) & ((p > 0) | mask)
+    decision.diagnostics["delivered"] = [int(i) for i in np.flatnonzero(got)]
+    decision.solver = f"power-{req.mode}"
+    decision.solve_time_s = time.perf_counter() - t0
+    return to_response(instance, decision)
+
+
+def allocate_region(req: RegionRequest, settings: Settings | None = None) -> RegionResponse:
+    """Sweep μ and return the accuracy–rate boundary points of problem Q."""
+    t0 = time.perf_counter()
+    instance = build_instance(req, settings)
+    rows = sweep(instance, req.mus)
+    points = [RegionPoint(**{k: v for k, v in r.items() if k != "power_w"}) for r in rows]
+    return RegionResponse(points=points, solve_time_s=time.perf_counter() - t0)
+
+
+__all__ = ["allocate", "allocate_power", "allocate_region", "build_instance", "solve_q"]

@@ -1,0 +1,146 @@
+"""QoM-aware capped water-filling (paper Prop. 2) with an exact, sort-based water level.
+
+Under the noise-limited assumption Σ_{j≠k} I_kj p_j ≪ σ², problem P3 maximises
+Σ_k a_k min{1, c_k log2(1 + H_k p_k / σ²)} (a_k = η_k QoM_k, c_k = 1/λ_k) over the power
+budgets, and its optimum is
+
+    p_k(ν) = min{p̄_k, [ν a_k c_k − σ²/H_k]⁺},  p̄_k = min{P_max, p_k^sat},
+    p_k^sat = σ²/H_k (2^λ_k − 1).
+
+Each p_k(ν) is piecewise linear in ν with two breakpoints, so Σ_k p_k(ν) is piecewise linear
+and non-decreasing: sorting the 2K breakpoints and accumulating slopes and intercepts gives the
+exact ν with Σ p = P_sum in O(K log K), no bisection tolerance.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from services.allocation.feasibility import repair
+from services.allocation.problem import Decision, FloatArray, Instance, evaluate, make_decision
+from services.allocation.solvers import Options, register
+
+NOISE_LIMITED_RATIO = 0.1
+"""Interference above this fraction of σ² on any stream triggers the noise-limited warning."""
+
+
+def capped_water_filling(
+    weights: FloatArray,
+    lam: FloatArray,
+    direct_gain: FloatArray,
+    *,
+    noise_power_w: float,
+    p_max_w: float,
+    p_sum_w: float,
+) -> tuple[FloatArray, float]:
+    """Optimal P3 powers and the water level ν.
+
+    Parameters
+    ----------
+    weights : (K,) a_k = η_k QoM_k ≥ 0.
+    lam : (K,) λ_k ≥ 0, required spectral efficiency (bit/s/Hz).
+    direct_gain : (K,) H_k > 0.
+
+    Returns
+    -------
+    power_w : (K,) watts.
+    nu : water level (inf when every positive-weight UAV gets its cap).
+    """
+    a = np.asarray(weights, dtype=np.float64)
+    lam = np.asarray(lam, dtype=np.float64)
+    h = np.asarray(direct_gain, dtype=np.float64)
+    inv_snr = noise_power_w / h  # σ²/H_k
+    p_sat = inv_snr * np.expm1(lam * np.log(2.0))
+    cap = np.minimum(p_max_w, p_sat)
+    live = (a > 0) & (lam > 0) & (cap > 0)
+    power_w = np.zeros_like(a)
+    if not live.any():
+        return power_w, float("inf")
+    if cap[live].sum() <= p_sum_w:
+        power_w[live] = cap[live]
+        return power_w, float("inf")
+    s = a[live] / lam[live]  # slope a_k c_k
+    lo = inv_snr[live] / s  # ν where p_k starts rising
+    hi = (cap[live] + inv_snr[live]) / s  # ν where p_k hits its cap
+    nu_pts = np.concatenate([lo, hi])
+    d_slope = np.concatenate([s, -s])
+    d_icpt = np.concatenate([-inv_snr[live], inv_snr[live] + cap[live]])
+    order = np.argsort(nu_pts, kind="stable")
+    nu_pts, d_slope, d_icpt = nu_pts[order], d_slope[order], d_icpt[order]
+    slope = np.cumsum(d_slope)
+    icpt = np.cumsum(d_icpt)
+    total_at = slope * nu_pts + icpt  # Σ p just after each breakpoint (continuous)
+    i = int(np.searchsorted(total_at, p_sum_w, side="left"))
+    # segment between nu_pts[i-1] and nu_pts[i] has slope[i-1], icpt[i-1]
+    i = max(i, 1)
+    nu = (p_sum_w - icpt[i - 1]) / slope[i - 1] if slope[i - 1] > 0 else nu_pts[i - 1]
+    power_w[live] = np.clip(nu * s - inv_snr[live], 0.0, cap[live])
+    return power_w, float(nu)
+
+
+def relaxed_selection(instance: Instance, power_w: FloatArray) -> FloatArray:
+    """x_k = min{1, rate_k / (λ_k B)} with the real (interference-aware) rates, eq. (cont.-sel.)."""
+    _, rate_bps = evaluate(instance, power_w)
+    need = instance.required_rate_bps
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = np.where(need > 0, rate_bps / need, 1.0)
+    return np.minimum(1.0, x)
+
+
+def waterfilling(instance: Instance) -> Decision:
+    """Water-filling decision: UAVs saturated by Prop. 2, verified and repaired exactly.
+
+    The returned powers are the water-filling powers of the selected UAVs when they already
+    complete every selected upload with interference; otherwise the exact minimal powers of the
+    repaired set. `diagnostics["warnings"]` flags instances where interference is not small.
+    """
+    w = instance.weights
+    p_wf, nu = capped_water_filling(
+        w,
+        instance.lam,
+        instance.direct_gain,
+        noise_power_w=instance.noise_power_w,
+        p_max_w=instance.p_max_w,
+        p_sum_w=instance.p_sum_w,
+    )
+    need = instance.lam
+    with np.errstate(divide="ignore", invalid="ignore"):
+        snr_x = np.where(
+            need > 0,
+            np.log2(1 + instance.direct_gain * p_wf / instance.noise_power_w) / need,
+            1.0,
+        )
+    saturated = (snr_x >= 1 - 1e-9) & (w > 0)
+    interference_w = instance.interference @ p_wf
+    ratio = float(np.max(interference_w / instance.noise_power_w)) if instance.k else 0.0
+    warnings: list[str] = []
+    if ratio > NOISE_LIMITED_RATIO:
+        warnings.append(
+            f"noise-limited assumption does not hold: interference reaches {ratio:.3g}× the "
+            "noise power on some stream; the selection was verified and repaired with the "
+            "exact interference-aware test"
+        )
+    x = relaxed_selection(instance, np.where(saturated, p_wf, 0.0))
+    p_sel = np.where(saturated, p_wf, 0.0)
+    _, rate = evaluate(instance, p_sel)
+    diag: dict[str, Any] = {
+        "water_level": nu,
+        "waterfilling_power_w": p_wf.tolist(),
+        "interference_to_noise_max": ratio,
+        "warnings": warnings,
+        "iterations": 1,
+    }
+    if np.all(rate[saturated] >= instance.required_rate_bps[saturated] * (1 - 1e-9)):
+        diag["repaired"] = False
+        return make_decision(instance, saturated, p_sel, x=x, diagnostics=diag)
+    order = np.lexsort((-w, -snr_x))
+    mask, power_w = repair(instance, saturated, order)
+    diag["repaired"] = True
+    return make_decision(instance, mask, power_w, x=x, diagnostics=diag)
+
+
+@register("waterfilling")
+def solve_waterfilling(instance: Instance, options: Options) -> Decision:
+    return waterfilling(instance)

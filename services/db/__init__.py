@@ -1,0 +1,1 @@
+"""Relational storage: the declarative ``Base``, engines and sessions, and the core ORM models."""

@@ -1,0 +1,24 @@
+"""The one declarative base every domain's ORM models share.
+
+A single ``MetaData`` lets Alembic compare the whole schema at once; the naming convention
+gives constraints stable names on SQLite and PostgreSQL alike, so migrations can drop them.
+"""
+
+from __future__ import annotations
+
+from sqlalchemy import MetaData
+from sqlalchemy.orm import DeclarativeBase
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class Base(DeclarativeBase):
+    """Declarative base of all LAQA tables."""
+
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)

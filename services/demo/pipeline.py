@@ -1,0 +1,391 @@
+"""``laqa demo``: one full collection round through the real services over HTTP, then QA.
+
+Stages (each timed): simulate a Town04-like scenario → start the embedded stack → ingest M0 →
+one round through the orchestrator (pilots → GAE exam job → /allocate with MemCen → uploads →
+merge) → the baselines through /allocate on the same exam scores and channel → the frames that
+only baselines selected, stored once under an evaluation-only round → the question set through
+/ask for every method (``uav_ids`` = M0 ∪ its selection) → table, JSON and PNG map.
+
+Frames that only a baseline selected join the global memory as round ``EVAL_ROUND``: every
+exam and ``/ask`` with ``memory_version`` below it ignores them, so the memory left in DIR is
+M0 ∪ MemCen's selection for any versioned query.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from services.config import Settings
+from services.demo.evaluation import METHODS, MethodResult, evenly_spaced, method_result, per_id
+from services.errors import BackendUnavailable
+from services.orchestrator.clients import ServiceClient, make_clients
+from services.orchestrator.fleet import ScenarioFleet, frame_body
+
+EVAL_ROUND = 1_000_000
+StageHook = Callable[[str, str, dict[str, Any]], None]
+
+
+@dataclass
+class DemoResult:
+    data_dir: Path
+    round_id: int
+    methods: list[MethodResult]
+    stages: dict[str, float] = field(default_factory=dict)
+    map_png: Path | None = None
+    questions: int = 0
+    initial_memory: list[str] = field(default_factory=list)
+
+    def method(self, name: str) -> MethodResult:
+        return next(m for m in self.methods if m.name == name)
+
+
+class _Stages:
+    def __init__(self, hook: StageHook | None) -> None:
+        self.hook = hook
+        self.seconds: dict[str, float] = {}
+
+    def run(self, name: str, fn: Callable[[], Any]) -> Any:
+        if self.hook:
+            self.hook(name, "start", {})
+        t0 = time.perf_counter()
+        out = fn()
+        self.seconds[name] = time.perf_counter() - t0
+        if self.hook:
+            self.hook(name, "done", {"seconds": self.seconds[name]})
+        return out
+
+    def info(self, name: str, **info: Any) -> None:
+        if self.hook:
+            self.hook(name, "info", info)
+
+
+def simulate(out: Path, *, seed: int, uavs: int, frames: int | None, preset: str = "town04") -> Path:
+    """Write the scenario with the simulator's generator (``services.simulator.generate``)."""
+    from services.simulator import generate
+
+    kwargs: dict[str, Any] = {"seed": seed, "n_uavs": uavs}
+    if frames is not None:
+        kwargs["frames_per_uav"] = frames
+    fn = getattr(generate, "generate_scenario", None) or generate.generate
+    scenario = fn(preset, **kwargs)
+    from services.simulator.scenario import write_scenario
+
+    return write_scenario(scenario, out)
+
+
+def ingest_uavs(
+    client: Any,
+    fleet: ScenarioFleet,
+    uav_ids: list[str],
+    *,
+    round_id: int,
+    batch: int = 500,
+    on_batch: Callable[[int], None] | None = None,
+) -> int:
+    """Register and upload every frame of ``uav_ids`` into the global memory as ``round_id``."""
+    n = 0
+    for uav_id in uav_ids:
+        spec = fleet.uav_spec(uav_id)
+        client.register_uav(uav_id, platform=spec["platform"], camera_profile=spec["camera_profile"])
+        frames = fleet.frames(uav_id)
+        for i in range(0, len(frames), batch):
+            chunk = frames[i : i + batch]
+            client.post_frames(uav_id, [frame_body(f) for f in chunk], round_id=round_id)
+            n += len(chunk)
+            if on_batch:
+                on_batch(n)
+    return n
+
+
+def wait_round(
+    client: ServiceClient, round_id: int, *, timeout_s: float, on_state: Callable[[dict], None]
+) -> dict[str, Any]:
+    """Poll ``GET /rounds/{id}`` until the round is closed (or failed)."""
+    deadline = time.monotonic() + timeout_s
+    seen = ""
+    while True:
+        r = client.request("GET", f"/rounds/{round_id}")
+        if r["state"] != seen:
+            seen = r["state"]
+            on_state(r)
+        if r["state"] in ("closed", "failed"):
+            return r
+        if time.monotonic() > deadline:
+            raise BackendUnavailable(f"round {round_id} still {r['state']} after {timeout_s} s")
+        time.sleep(0.25)
+
+
+def run_demo(
+    data_dir: Path,
+    *,
+    seed: int = 7,
+    uavs: int = 10,
+    frames: int | None = None,
+    preset: str = "town04",
+    solver: str = "pso",
+    hook: StageHook | None = None,
+    settings: Settings | None = None,
+    scenario_dir: Path | None = None,
+) -> DemoResult:
+    """Run the whole demo under ``data_dir``; see the module docstring for the stages."""
+    from services.demo.launch import demo_settings, start_stack
+
+    data_dir = Path(data_dir)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    st = _Stages(hook)
+    scen_dir = scenario_dir or data_dir / "scenario"
+    if scenario_dir is None:
+        st.run(
+            "simulate",
+            lambda: simulate(scen_dir, seed=seed, uavs=uavs, frames=frames, preset=preset),
+        )
+    fleet = ScenarioFleet(root=scen_dir, frame_limit=frames, uav_limit=uavs)
+    scenario = fleet.scenario
+    m0 = fleet.initial_memory_uavs
+    ids = fleet.uav_ids
+    s = settings or demo_settings(data_dir)
+    _write_stack_file(data_dir, s)
+    stack = st.run("start stack", lambda: start_stack(s, log_dir=data_dir / "logs"))
+    clients = make_clients(s)
+    api = ServiceClient("laqa", f"http://{s.host}:{s.port}", timeout_s=s.http_timeout_s)
+    try:
+        st.run(
+            "ingest M0",
+            lambda: ingest_uavs(
+                clients.ingestion,
+                fleet,
+                m0,
+                round_id=0,
+                on_batch=lambda n: st.info("ingest M0", frames=n),
+            ),
+        )
+
+        def one_round() -> dict[str, Any]:
+            body = {
+                "fleet": {
+                    "kind": "scenario",
+                    "scenario_dir": str(scen_dir),
+                    "frame_limit": frames,
+                    "uav_limit": uavs,
+                },
+                "solver": solver,
+                "budgets": _budgets(scenario),
+                "exam": {"questions_per_uav": 10, "pilots_per_uav": 10},
+            }
+            acc = api.request("POST", "/rounds", json=body)
+            return wait_round(
+                api,
+                acc["id"],
+                timeout_s=600,
+                on_state=lambda r: st.info("round", state=r["state"]),
+            )
+
+        rnd = st.run("round (pilots → exam → MemCen → uploads → merge)", one_round)
+        if rnd["state"] != "closed":
+            raise BackendUnavailable(f"round {rnd['id']} failed: {rnd.get('error')}")
+        round_id = int(rnd["id"])
+        scores = {u["uav_id"]: float(u["score"] or 0.0) for u in rnd["uavs"]}
+        qoms = {u["uav_id"]: float(u["qom"] or 0.0) for u in rnd["uavs"]}
+
+        methods = st.run(
+            "baselines (/allocate)",
+            lambda: _baselines(api, clients, rnd, fleet, round_id=round_id, m0=m0),
+        )
+        memcen = next(m for m in methods if m.name == "MemCen")
+        memcen.selected = list(rnd["selected"])
+        memcen.sum_score = float(sum(scores[i] for i in memcen.selected))
+        memcen.sum_qom = float(sum(qoms[i] for i in memcen.selected))
+        memcen.sum_rate_bps = float(rnd["sum_rate_bps"])
+
+        have = set(m0) | set(memcen.selected)
+        extra = sorted({u for m in methods for u in m.selected} - have, key=ids.index)
+        st.run(
+            "evaluation-only uploads",
+            lambda: ingest_uavs(clients.ingestion, fleet, extra, round_id=EVAL_ROUND),
+        )
+        questions = [_question_dict(q) for q in scenario.questions]
+        st.run("QA (/ask)", lambda: _ask_all(clients.qa, questions, methods, m0, st))
+        result = DemoResult(
+            data_dir=data_dir,
+            round_id=round_id,
+            methods=methods,
+            stages=st.seconds,
+            questions=len(questions),
+            initial_memory=m0,
+        )
+
+        def draw() -> Path:
+            from services.demo.plot import decision_map
+
+            return decision_map(
+                scenario,
+                selected=memcen.selected,
+                initial_memory=m0,
+                power_w={u["uav_id"]: float(u["power_w"] or 0.0) for u in rnd["uavs"]},
+                qom=qoms,
+                out=data_dir / "decision_map.png",
+                title=f"MemCen round {round_id} ({preset}, seed {seed})",
+            )
+
+        result.map_png = st.run("map", draw)
+        (data_dir / "demo_results.json").write_text(
+            json.dumps(
+                {
+                    "round_id": round_id,
+                    "seed": seed,
+                    "initial_memory": m0,
+                    "questions": len(questions),
+                    "stages_s": st.seconds,
+                    "methods": [m.as_dict() for m in methods],
+                },
+                indent=1,
+            )
+        )
+        return result
+    finally:
+        clients.close()
+        api.close()
+        stack.stop()
+
+
+def _write_stack_file(data_dir: Path, s: Settings) -> None:
+    """Record how the demo's stack was configured, so ``laqa ask --data-dir`` finds it."""
+    (data_dir / "stack.json").write_text(
+        json.dumps(
+            {
+                "database_url": s.database_url,
+                "milvus_data_dir": str(s.milvus_data_dir),
+                "milvus_collection_prefix": s.milvus_collection_prefix,
+                "milvus_port": s.milvus_port,
+                "port": s.port,
+                "eval_round": EVAL_ROUND,
+            },
+            indent=1,
+        )
+    )
+
+
+def _budgets(scenario: Any) -> dict[str, float]:
+    c = scenario.manifest.comm
+    return {
+        "bandwidth_hz": float(c.bandwidth_hz),
+        "deadline_s": float(c.collection_time_s),
+        "noise_power_w": float(c.noise_power_w),
+        "p_max_w": float(c.power_max_w),
+        "p_sum_w": float(c.power_sum_w),
+    }
+
+
+def _question_dict(q: Any) -> dict[str, Any]:
+    return {"id": q.id, "type": q.type, "question": q.question, "expected": q.expected}
+
+
+def _baselines(
+    api: ServiceClient,
+    clients: Any,
+    rnd: dict[str, Any],
+    fleet: ScenarioFleet,
+    *,
+    round_id: int,
+    m0: list[str],
+) -> list[MethodResult]:
+    """Every method through ``/allocate`` on the round's exam scores and channel."""
+    from sqlalchemy import select  # noqa: F401  (kept import-light: only HTTP below)
+
+    ids = [u["uav_id"] for u in rnd["uavs"]]
+    scores = {u["uav_id"]: float(u["score"] or 0.0) for u in rnd["uavs"]}
+    qoms = {u["uav_id"]: float(u["qom"] or 0.0) for u in rnd["uavs"]}
+    sim = _semcom_similarity(api, fleet, ids, memory_version=round_id - 1)
+    body = _round_allocation_body(rnd, fleet, sim)
+    out: list[MethodResult] = []
+    for name, solver in METHODS:
+        decision = clients.allocation.allocate({**body, "solver": solver})
+        out.append(method_result(name, solver, decision, ids=ids, scores=scores, qoms=qoms))
+    return out
+
+
+def _semcom_similarity(
+    api: ServiceClient, fleet: ScenarioFleet, ids: list[str], *, memory_version: int, n: int = 25
+) -> dict[str, float]:
+    """SemCom's similarity: 25 evenly spaced captions per UAV against M0 (``GET /memories``)."""
+    from services.demo.evaluation import similarity_to_memory
+
+    def best(caption: str) -> float:
+        hits = api.request(
+            "GET", "/memories", params={"q": caption, "k": 1, "max_round": memory_version}
+        )
+        rows = hits.get("hits", hits) if isinstance(hits, dict) else hits
+        return float(rows[0]["score"]) if rows else 0.0
+
+    caps = {u: [f.caption for f in evenly_spaced(fleet.frames(u), n)] for u in ids}
+    return similarity_to_memory(caps, best)
+
+
+def _round_allocation_body(
+    rnd: dict[str, Any], fleet: ScenarioFleet, similarity: dict[str, float]
+) -> dict[str, Any]:
+    """The /allocate request the round's MemCen solve used, plus the baselines' inputs."""
+    from services.allocation.channel import effective_gains
+
+    import numpy as np
+
+    ids = [u["uav_id"] for u in rnd["uavs"]]
+    sc = fleet.scenario
+    comm = sc.manifest.comm
+    ch = sc.channels
+    h = np.asarray(ch.h)[[ch.uav_ids.index(u) for u in ids]]
+    gains = effective_gains(h, comm.receiver, float(comm.noise_power_w)).tolist()
+    rows = []
+    for u in rnd["uavs"]:
+        spec = fleet.uav_spec(u["uav_id"])
+        rows.append(
+            {
+                "id": u["uav_id"],
+                "qom": float(u["qom"] or 0.0),
+                "eta": float(u["eta"] if u["eta"] is not None else 1.0),
+                "payload_bits": float(max(u["payload_bits"], u["pilot_bits"])),
+                "pilot_bits": float(u["pilot_bits"]),
+                "gae_score": float(u["score"] or 0.0),
+                "coverage_m2": float(spec["coverage_m2"]),
+                "similarity": float(similarity.get(u["uav_id"], 0.0)),
+            }
+        )
+    return {
+        "uavs": rows,
+        "channel": {"gains": gains},
+        **_budgets(sc),
+    }
+
+
+def _ask_all(
+    qa: Any,
+    questions: list[dict[str, Any]],
+    methods: list[MethodResult],
+    m0: list[str],
+    st: _Stages,
+) -> None:
+    """QA accuracy of every method; methods with the same memory share their answers."""
+    from services.demo.evaluation import qa_accuracy
+
+    cache: dict[tuple[str, ...], tuple[float, dict[str, float]]] = {}
+    for m in methods:
+        uav_set = tuple(sorted(set(m0) | set(m.selected)))
+        if uav_set not in cache:
+            if not uav_set:
+                acc, per_type, _ = qa_accuracy(questions, lambda q: {})
+            else:
+                acc, per_type, _ = qa_accuracy(
+                    questions,
+                    lambda q, u=uav_set: qa.ask({"question": q["question"], "uav_ids": list(u)}),
+                )
+            cache[uav_set] = (acc, per_type)
+        m.qa_accuracy, m.per_type = cache[uav_set]
+        st.info("QA (/ask)", method=m.name, accuracy=m.qa_accuracy)
+
+
+__all__ = ["DemoResult", "run_demo", "EVAL_ROUND", "per_id"]

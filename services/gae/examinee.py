@@ -1,0 +1,173 @@
+"""The examinee (§III-A, step 3): M0 sits the exam through the deployed QA agent.
+
+It is the very code path ``/ask`` uses (:func:`services.qa.agent.answer_question`), given a
+retriever restricted to the global memory at the version fixed when the exam started, so frames
+merged later are invisible to it. It may not guess: an answer with no supporting evidence id is
+*unanswered* (a knowledge gap of M0, so it counts towards Score_k). A model reply that stays
+malformed after the agent's own repair attempts is an *invalid run*: it is retried up to a cap and,
+if still invalid, recorded as invalid and left out of L_k — never scored as incorrect.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from services.errors import AppError, BackendUnavailable
+from services.gae.examiner import ExamQuestion
+from services.gae.scoring import QuestionRecord, judge
+
+AnswerFn = Callable[[str], Any]  # question text -> services.qa.agent.AgentResult
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """One valid answering run, reduced to what scoring needs."""
+
+    answer: dict[str, Any] | None
+    evidence: list[int]
+    rounds: int
+
+
+class InvalidRun(Exception):
+    """The answering model produced no usable output for this question."""
+
+
+def _is_invalid_output(exc: BaseException) -> bool:
+    return isinstance(exc, AppError) and type(exc).__name__ in ("InvalidLLMOutput", "InvalidOutput")
+
+
+def outcome_from_agent(result: Any) -> RunOutcome:
+    """Map an ``AgentResult`` to (answer fields, evidence ids, retrieval rounds).
+
+    Raises :class:`InvalidRun` when the agent reports that the model never gave a valid answer.
+    """
+    trace = getattr(result, "trace", []) or []
+    if any(isinstance(s, dict) and s.get("reason") == "no valid model answer" for s in trace):
+        raise InvalidRun("the answering model gave no valid JSON answer")
+    evidence = [int(i) for i in (getattr(result, "supporting_ids", None) or [])]
+    rounds = int(getattr(result, "rounds", 0) or 0)
+    if not evidence or getattr(result, "type", "unknown") in ("unknown", "text"):
+        return RunOutcome(answer=None, evidence=evidence, rounds=rounds)
+    answer = {
+        "yes_no": getattr(result, "yes_no", None),
+        "position": getattr(result, "position", None),
+        "uav_ids": list(getattr(result, "uav_ids", []) or []),
+        "time": getattr(result, "time", None),
+        "text": getattr(result, "answer", ""),
+    }
+    return RunOutcome(answer=answer, evidence=evidence, rounds=rounds)
+
+
+def answer_one(
+    question: ExamQuestion, answer_fn: AnswerFn, *, max_invalid_runs: int = 2
+) -> QuestionRecord:
+    """Sit one question: retry invalid runs up to ``max_invalid_runs`` extra times, then judge."""
+    rec = QuestionRecord(
+        uav_id=question.uav_id,
+        position=question.position,
+        qtype=question.qtype,
+        question=question.question,
+        expected=question.expected,
+        pilot_frame_id=question.pilot_frame_id,
+    )
+    start = time.perf_counter()
+    rounds = 0
+    for _ in range(max_invalid_runs + 1):
+        result: Any = None
+        try:
+            result = answer_fn(question.question)
+            outcome = outcome_from_agent(result)
+        except BackendUnavailable:
+            raise  # transient: the job fails or is retried as a whole, nothing is scored
+        except InvalidRun:
+            rec.invalid_runs += 1
+            rounds += int(getattr(result, "rounds", 0) or 0)
+            continue
+        except AppError as exc:
+            if not _is_invalid_output(exc):
+                raise
+            rec.invalid_runs += 1
+            continue
+        rec.rounds = rounds + outcome.rounds
+        rec.evidence = outcome.evidence
+        rec.answer = outcome.answer
+        rec.answered = outcome.answer is not None
+        rec.correct = rec.answered and judge(question.qtype, question.expected, outcome.answer)
+        break
+    else:
+        rec.invalid = True
+        rec.rounds = rounds
+    rec.latency_s = time.perf_counter() - start
+    return rec
+
+
+def agent_answer_fn(
+    store: Any,
+    embedder: Any,
+    *,
+    memory_version: int,
+    backend: str = "extractive",
+    llm: Any = None,
+    top_k: int = 5,
+    max_rounds: int = 3,
+    timeout_s: float = 30.0,
+    max_attempts: int = 2,
+) -> AnswerFn:
+    """The deployed QA agent over the global memory with ``round <= memory_version`` only."""
+    from services.memory.retriever import MemoryRetriever
+    from services.memory.schemas import MemoryFilter
+    from services.qa.agent import answer_question
+
+    retriever = MemoryRetriever(
+        store, embedder, collection="global", base_filter=MemoryFilter(max_round=memory_version)
+    )
+
+    def answer(text: str) -> Any:
+        return answer_question(
+            retriever,
+            text,
+            backend=backend,  # type: ignore[arg-type]
+            llm=llm,
+            top_k=top_k,
+            max_rounds=max_rounds,
+            timeout_s=timeout_s,
+            max_attempts=max_attempts,
+        )
+
+    return answer
+
+
+def sit_exam(
+    questions: Sequence[ExamQuestion],
+    answer_fn: AnswerFn,
+    *,
+    max_invalid_runs: int = 2,
+    n_inf: int = 1,
+    on_record: Callable[[QuestionRecord], None] | None = None,
+) -> list[QuestionRecord]:
+    """Answer every question, ``n_inf`` at a time (the backend's concurrent inference slots)."""
+    if n_inf <= 1 or len(questions) <= 1:
+        out = []
+        for q in questions:
+            rec = answer_one(q, answer_fn, max_invalid_runs=max_invalid_runs)
+            if on_record:
+                on_record(rec)
+            out.append(rec)
+        return out
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=n_inf) as pool:
+        futures = [
+            pool.submit(answer_one, q, answer_fn, max_invalid_runs=max_invalid_runs)
+            for q in questions
+        ]
+        out = []
+        for fut in futures:  # in question order, so progress and rows stay deterministic
+            rec = fut.result()
+            if on_record:
+                on_record(rec)
+            out.append(rec)
+        return out

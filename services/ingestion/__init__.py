@@ -1,0 +1,1 @@
+"""Memory ingestion: UAV frames and pilots → SQL rows + blobs → captions → embeddings → Milvus."""

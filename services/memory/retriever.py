@@ -1,0 +1,91 @@
+"""The Retriever the QA agent and the GAE examinee search memory through.
+
+It binds a store, an embedder, one collection and a base filter (an exam's memory version and
+UAV set), so callers can only narrow what they see, never widen it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+import numpy as np
+
+from services.errors import InvalidInput
+from services.memory.schemas import Collection, MemoryFilter, MemoryHit, merge_filters
+from services.memory.store import MemoryStore
+
+
+class Retriever(Protocol):
+    """Text, position and time retrieval (ReMEmbR's three tools) over one memory view."""
+
+    def search_text(
+        self, query: str, *, k: int, filters: MemoryFilter | None = None
+    ) -> list[MemoryHit]: ...
+
+    def search_position(
+        self,
+        xyz: Sequence[float],
+        *,
+        k: int,
+        filters: MemoryFilter | None = None,
+        radius_m: float | None = None,
+    ) -> list[MemoryHit]: ...
+
+    def search_time(
+        self, t0: float, t1: float, *, k: int, filters: MemoryFilter | None = None
+    ) -> list[MemoryHit]: ...
+
+
+class _Encoder(Protocol):
+    def encode_one(self, text: str) -> np.ndarray: ...
+
+
+class MemoryRetriever:
+    """``Retriever`` over a ``MemoryStore``; every call is restricted by ``base_filter``."""
+
+    def __init__(
+        self,
+        store: MemoryStore,
+        embedder: _Encoder,
+        *,
+        collection: Collection = "global",
+        base_filter: MemoryFilter | None = None,
+    ) -> None:
+        store.name(collection)  # validates the collection name
+        self.store = store
+        self.embedder = embedder
+        self.collection: Collection = collection
+        self.base_filter = base_filter
+        self.calls = 0  # N_ret for the GAE's overhead accounting
+
+    def _filters(self, filters: MemoryFilter | None) -> MemoryFilter | None:
+        return merge_filters(self.base_filter, filters)
+
+    def search_text(
+        self, query: str, *, k: int, filters: MemoryFilter | None = None
+    ) -> list[MemoryHit]:
+        if not isinstance(query, str) or not query.strip():
+            raise InvalidInput("query must be a non-empty string", details={"field": "query"})
+        self.calls += 1
+        vec = self.embedder.encode_one(query)
+        return self.store.search_text(self.collection, vec, k=k, filters=self._filters(filters))
+
+    def search_position(
+        self,
+        xyz: Sequence[float],
+        *,
+        k: int,
+        filters: MemoryFilter | None = None,
+        radius_m: float | None = None,
+    ) -> list[MemoryHit]:
+        self.calls += 1
+        return self.store.search_position(
+            self.collection, xyz, k=k, filters=self._filters(filters), radius_m=radius_m
+        )
+
+    def search_time(
+        self, t0: float, t1: float, *, k: int, filters: MemoryFilter | None = None
+    ) -> list[MemoryHit]:
+        self.calls += 1
+        return self.store.search_time(self.collection, t0, t1, k=k, filters=self._filters(filters))

@@ -1,0 +1,461 @@
+"""The global and candidate memories as two Milvus collections.
+
+One class over a ``pymilvus.MilvusClient`` so the same code runs against the loopback Milvus Lite
+server of the embedded stack and a Milvus standalone / distributed deployment. Every call
+translates connection failures into ``BackendUnavailable`` (503) after a short retry, so a
+restart of the Milvus server shows up as a brief wait, not a crash; collections released by a
+restart are re-loaded transparently.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, TypeVar
+
+import numpy as np
+from pymilvus import DataType, MilvusClient, MilvusException
+
+from services.errors import AppError, BackendUnavailable, Conflict, InvalidInput
+from services.memory.schemas import (
+    MAX_CAPTION_BYTES,
+    MAX_UAV_ID_CHARS,
+    SCALAR_FIELDS,
+    Collection,
+    MemoryFilter,
+    MemoryHit,
+    MemoryRecord,
+    _finite,
+    _round_no,
+)
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+COLLECTIONS: tuple[Collection, ...] = ("global", "candidate")
+MAX_K = 16384  # Milvus' limit on topk and on offset + limit of a query
+UPSERT_BATCH = 1000
+_CONNECTION_CODES = {1, 2}  # pymilvus: unexpected error / cannot connect
+_NOT_LOADED_CODE = 101
+ALL = "id >= -9223372036854775807"  # Milvus wants a filter or a limit on a query
+
+
+class MemoryStore:
+    """CRUD and retrieval over ``<prefix>_global`` and ``<prefix>_candidate``.
+
+    Parameters
+    ----------
+    client : a connected ``MilvusClient`` (see ``services.memory.client.connect``).
+    dim : dimension of the caption embeddings (``Embedder.dim``).
+    prefix : collection name prefix (``settings.milvus_collection_prefix``).
+    retry_s : how long a call keeps retrying a lost connection before ``BackendUnavailable``.
+    timeout_s : per-RPC timeout.
+    """
+
+    def __init__(
+        self,
+        client: MilvusClient,
+        *,
+        dim: int,
+        prefix: str,
+        retry_s: float = 5.0,
+        timeout_s: float = 30.0,
+    ) -> None:
+        if dim < 2:
+            raise InvalidInput(f"embedding dim must be >= 2, got {dim}", details={"field": "dim"})
+        self.client = client
+        self.dim = int(dim)
+        self.prefix = prefix
+        self.retry_s = retry_s
+        self.timeout_s = timeout_s
+
+    # --- names and schema ------------------------------------------------------------------
+    def name(self, collection: Collection) -> str:
+        if collection not in COLLECTIONS:
+            raise InvalidInput(
+                f"collection must be one of {list(COLLECTIONS)}, got {collection!r}",
+                details={"field": "collection"},
+            )
+        return f"{self.prefix}_{collection}"
+
+    def _schema(self) -> Any:
+        schema = MilvusClient.create_schema(auto_id=False, enable_dynamic_field=False)
+        schema.add_field("id", DataType.INT64, is_primary=True)
+        schema.add_field("uav_id", DataType.VARCHAR, max_length=MAX_UAV_ID_CHARS)
+        schema.add_field("round", DataType.INT64)
+        schema.add_field("frame_index", DataType.INT64)
+        schema.add_field("time", DataType.DOUBLE)
+        for name in ("x", "y", "z", "roll", "pitch", "yaw"):
+            schema.add_field(name, DataType.DOUBLE)
+        schema.add_field("caption", DataType.VARCHAR, max_length=MAX_CAPTION_BYTES)
+        schema.add_field("embedding", DataType.FLOAT_VECTOR, dim=self.dim)
+        schema.add_field("position", DataType.FLOAT_VECTOR, dim=3)
+        return schema
+
+    def _index_params(self) -> Any:
+        params = self.client.prepare_index_params()
+        # FLAT is exact; Milvus Lite ignores HNSW/IVF build parameters anyway.
+        params.add_index("embedding", index_type="FLAT", metric_type="COSINE")
+        params.add_index("position", index_type="FLAT", metric_type="L2")
+        return params
+
+    def ensure_collections(self) -> None:
+        """Create both collections if missing, check their dimension, and load them."""
+        for collection in COLLECTIONS:
+            name = self.name(collection)
+            if not self._call(self.client.has_collection, name):
+                self._call(
+                    self.client.create_collection,
+                    name,
+                    schema=self._schema(),
+                    index_params=self._index_params(),
+                    consistency_level="Strong",
+                )
+            else:
+                self._check_dim(name)
+            self._call(self.client.load_collection, name)
+
+    def _check_dim(self, name: str) -> None:
+        desc = self._call(self.client.describe_collection, name)
+        for f in desc.get("fields", []):
+            if f.get("name") == "embedding":
+                dim = int(f.get("params", {}).get("dim", 0))
+                if dim != self.dim:
+                    raise Conflict(
+                        f"collection {name} holds {dim}-d embeddings but the embedder gives "
+                        f"{self.dim}-d: use another milvus_collection_prefix or the same model",
+                        details={"collection": name, "dim": dim, "expected": self.dim},
+                    )
+
+    def drop_collections(self) -> None:
+        """Drop both collections (tests, benchmarks, `laqa` resets)."""
+        for collection in COLLECTIONS:
+            name = self.name(collection)
+            if self._call(self.client.has_collection, name):
+                self._call(self.client.drop_collection, name)
+
+    # --- writes ----------------------------------------------------------------------------
+    def upsert(self, collection: Collection, records: Iterable[MemoryRecord]) -> int:
+        """Insert or overwrite rows by id; returns how many distinct ids were written.
+
+        Every record is validated before the first row is sent, so bad input stores nothing.
+        Within one call the last record of a repeated id wins.
+        """
+        name = self.name(collection)
+        rows: dict[int, dict[str, Any]] = {}
+        for i, rec in enumerate(records):
+            row = self._row(rec, i)
+            rows[row["id"]] = row
+        batch = list(rows.values())
+        for start in range(0, len(batch), UPSERT_BATCH):
+            self._call(self.client.upsert, name, batch[start : start + UPSERT_BATCH])
+        return len(batch)
+
+    def _row(self, rec: MemoryRecord, i: int) -> dict[str, Any]:
+        where = f"records[{i}]"
+        if isinstance(rec.id, bool) or not isinstance(rec.id, int | np.integer):
+            raise InvalidInput(f"{where}.id must be an integer", details={"field": "id"})
+        uav_id = str(rec.uav_id)
+        if not uav_id or len(uav_id) > MAX_UAV_ID_CHARS:
+            raise InvalidInput(
+                f"{where}.uav_id must have 1..{MAX_UAV_ID_CHARS} characters",
+                details={"field": "uav_id"},
+            )
+        caption = str(rec.caption)
+        if len(caption.encode("utf-8")) > MAX_CAPTION_BYTES:
+            raise InvalidInput(
+                f"{where}.caption is longer than {MAX_CAPTION_BYTES} UTF-8 bytes",
+                details={"field": "caption"},
+            )
+        vec = self._vector(rec.embedding, self.dim, f"{where}.embedding")
+        row: dict[str, Any] = {
+            "id": int(rec.id),
+            "uav_id": uav_id,
+            "round": _round_no(rec.round, f"{where}.round"),
+            "frame_index": int(_finite(rec.frame_index, f"{where}.frame_index")),
+            "time": _finite(rec.time, f"{where}.time"),
+            "caption": caption,
+            "embedding": vec,
+        }
+        for f in ("x", "y", "z", "roll", "pitch", "yaw"):
+            row[f] = _finite(getattr(rec, f), f"{where}.{f}")
+        row["position"] = [row["x"], row["y"], row["z"]]
+        return row
+
+    @staticmethod
+    def _vector(value: Any, dim: int, name: str) -> list[float]:
+        try:
+            arr = np.asarray(value, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInput(
+                f"{name} must be a list of numbers", details={"field": name}
+            ) from exc
+        if arr.shape[0] != dim:
+            raise InvalidInput(
+                f"{name} must have {dim} numbers, got {arr.shape[0]}", details={"field": name}
+            )
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInput(f"{name} must be finite (no NaN/inf)", details={"field": name})
+        return arr.astype(np.float32).tolist()
+
+    def delete(self, collection: Collection, ids: Sequence[int]) -> None:
+        ids = [int(i) for i in ids]
+        if ids:
+            self._call(self.client.delete, self.name(collection), ids=ids)
+
+    def delete_where(self, collection: Collection, filters: MemoryFilter) -> None:
+        """Delete every row matching ``filters`` (refuses an unrestricted filter)."""
+        expr = filters.to_expr()
+        if not expr:
+            raise InvalidInput(
+                "delete_where needs a non-empty filter", details={"field": "filters"}
+            )
+        self._call(self.client.delete, self.name(collection), filter=expr)
+
+    # --- reads -----------------------------------------------------------------------------
+    def get(self, collection: Collection, ids: Sequence[int]) -> list[MemoryRecord]:
+        """Records by id (with embeddings), in the order of ``ids``; unknown ids are skipped."""
+        ids = [int(i) for i in ids]
+        if not ids:
+            return []
+        rows = self._call(
+            self.client.get,
+            self.name(collection),
+            ids=ids,
+            output_fields=[*SCALAR_FIELDS, "embedding"],
+        )
+        by_id = {int(r["id"]): _record(r) for r in rows}
+        return [by_id[i] for i in ids if i in by_id]
+
+    def count(self, collection: Collection, filters: MemoryFilter | None = None) -> int:
+        expr = filters.to_expr() if filters else ""
+        rows = self._call(
+            self.client.query, self.name(collection), filter=expr, output_fields=["count(*)"]
+        )
+        return int(rows[0]["count(*)"]) if rows else 0
+
+    def query(
+        self,
+        collection: Collection,
+        filters: MemoryFilter | None = None,
+        limit: int = 100,
+        *,
+        offset: int = 0,
+        with_embeddings: bool = False,
+    ) -> list[MemoryRecord]:
+        """List rows matching ``filters``: a page of ``limit`` from ``offset``, ordered by id.
+
+        Embeddings are left out (``embedding=()``) unless asked for: listings rarely need them.
+        """
+        limit = _check_k(limit, "limit")
+        if isinstance(offset, bool) or not isinstance(offset, int) or offset < 0:
+            raise InvalidInput("offset must be a non-negative integer", details={"field": "offset"})
+        if offset + limit > MAX_K:
+            raise InvalidInput(
+                f"offset + limit must be at most {MAX_K}", details={"field": "offset"}
+            )
+        expr = filters.to_expr() if filters else ""
+        fields = [*SCALAR_FIELDS, "embedding"] if with_embeddings else list(SCALAR_FIELDS)
+        rows = self._call(
+            self.client.query,
+            self.name(collection),
+            filter=expr or ALL,
+            output_fields=fields,
+            limit=limit,
+            offset=offset,
+        )
+        return sorted((_record(r) for r in rows), key=lambda r: r.id)
+
+    def search_text(
+        self,
+        collection: Collection,
+        query_vec: Sequence[float] | np.ndarray,
+        *,
+        k: int,
+        filters: MemoryFilter | None = None,
+    ) -> list[MemoryHit]:
+        """Top-``k`` by cosine similarity of caption embeddings (score = similarity)."""
+        k = _check_k(k, "k")
+        vec = self._vector(query_vec, self.dim, "query_vec")
+        rows = self._search(collection, "embedding", vec, k, filters)
+        return [_hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
+
+    def search_position(
+        self,
+        collection: Collection,
+        xyz: Sequence[float] | np.ndarray,
+        *,
+        k: int,
+        filters: MemoryFilter | None = None,
+        radius_m: float | None = None,
+    ) -> list[MemoryHit]:
+        """The ``k`` frames taken nearest to ``xyz`` (metres), optionally within ``radius_m``.
+
+        Score is minus the Euclidean distance in metres. The radius is applied to the exact
+        nearest-``k`` list, which equals the nearest ``k`` within the radius.
+        """
+        k = _check_k(k, "k")
+        vec = self._vector(xyz, 3, "xyz")
+        if radius_m is not None and (_finite(radius_m, "radius_m") < 0):
+            raise InvalidInput("radius_m must be >= 0", details={"field": "radius_m"})
+        rows = self._search(collection, "position", vec, k, filters)
+        hits = []
+        for r in rows:
+            dist_m = math.sqrt(max(float(r["distance"]), 0.0))  # Milvus L2 is squared
+            if radius_m is not None and dist_m > radius_m:
+                continue
+            hits.append(_hit(r["entity"] | {"id": r["id"]}, -dist_m, "position"))
+        return hits
+
+    def search_time(
+        self,
+        collection: Collection,
+        t0: float,
+        t1: float,
+        *,
+        k: int,
+        filters: MemoryFilter | None = None,
+    ) -> list[MemoryHit]:
+        """Up to ``k`` frames with ``t0 <= time <= t1``, returned in time order.
+
+        When more than ``k`` frames fall in the window, the ``k`` nearest its centre are kept
+        (a question about "around 10:30" wants the frames closest to 10:30).
+        Score is ``1 / (1 + |time - centre|)``.
+        """
+        k = _check_k(k, "k")
+        window = MemoryFilter(time_window=(t0, t1))
+        f = window.merge(filters)
+        centre = 0.5 * (window.time_window[0] + window.time_window[1])  # type: ignore[index]
+        expr = f.to_expr()
+        name = self.name(collection)
+        n = self.count(collection, f)
+        if n == 0:
+            return []
+        if n <= k:
+            rows = self._call(
+                self.client.query,
+                name,
+                filter=expr,
+                output_fields=list(SCALAR_FIELDS),
+                limit=min(n, MAX_K),
+            )
+        else:
+            keys = self._scan(name, expr, ["id", "time"])
+            keys.sort(key=lambda r: (abs(float(r["time"]) - centre), int(r["id"])))
+            chosen = [int(r["id"]) for r in keys[:k]]
+            rows = self._call(self.client.get, name, ids=chosen, output_fields=list(SCALAR_FIELDS))
+        hits = [_hit(r, 1.0 / (1.0 + abs(float(r["time"]) - centre)), "time") for r in rows]
+        hits.sort(key=lambda h: (h.time, h.id))
+        return hits
+
+    # --- plumbing --------------------------------------------------------------------------
+    def _search(
+        self,
+        collection: Collection,
+        field: str,
+        vec: list[float],
+        k: int,
+        filters: MemoryFilter | None,
+    ) -> list[dict[str, Any]]:
+        expr = filters.to_expr() if filters else ""
+        res = self._call(
+            self.client.search,
+            self.name(collection),
+            data=[vec],
+            anns_field=field,
+            filter=expr,
+            limit=k,
+            output_fields=[f for f in SCALAR_FIELDS if f != "id"],
+        )
+        return list(res[0]) if res else []
+
+    def _scan(self, name: str, expr: str, output_fields: list[str]) -> list[dict[str, Any]]:
+        """Every row matching ``expr`` (only ``output_fields``), past the 16384-row query cap."""
+
+        def run() -> list[dict[str, Any]]:
+            it = self.client.query_iterator(
+                name, batch_size=4096, filter=expr, output_fields=output_fields
+            )
+            out: list[dict[str, Any]] = []
+            try:
+                while batch := it.next():
+                    out.extend(batch)
+            finally:
+                it.close()
+            return out
+
+        return self._call(run)
+
+    def _call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """Run one pymilvus call with a connection retry, a reload after restarts, clean errors."""
+        if _takes_timeout(fn):
+            kwargs.setdefault("timeout", self.timeout_s)
+        deadline = time.monotonic() + self.retry_s
+        delay = 0.2
+        reloaded = False
+        while True:
+            try:
+                return fn(*args, **kwargs)
+            except MilvusException as exc:
+                code = getattr(exc, "code", None)
+                msg = str(getattr(exc, "message", exc))
+                not_loaded = code == _NOT_LOADED_CODE or "call load()" in msg
+                if not_loaded and not reloaded and args and isinstance(args[0], str):
+                    reloaded = True
+                    self._reload(args[0])
+                    continue
+                if _is_connection_error(code, msg):
+                    if time.monotonic() + delay < deadline:
+                        time.sleep(delay)
+                        delay = min(delay * 2, 1.0)
+                        continue
+                    raise BackendUnavailable(
+                        f"Milvus at {_uri(self.client)} is unreachable: {msg}",
+                        details={"backend": "milvus"},
+                    ) from exc
+                raise AppError(f"Milvus error: {msg}", details={"backend": "milvus"}) from exc
+
+    def _reload(self, name: str) -> None:
+        try:
+            self.client.load_collection(name, timeout=self.timeout_s)
+        except MilvusException as exc:  # the retry loop reports the real failure
+            log.warning("reloading %s failed: %s", name, exc)
+
+
+def _takes_timeout(fn: Callable[..., Any]) -> bool:
+    return getattr(fn, "__self__", None) is not None and fn.__name__ != "query_iterator"
+
+
+def _is_connection_error(code: Any, msg: str) -> bool:
+    low = msg.lower()
+    return (
+        code in _CONNECTION_CODES
+        or "unavailable" in low
+        or "fail connecting" in low
+        or "connection" in low
+        or "deadline" in low
+    )
+
+
+def _uri(client: MilvusClient) -> str:
+    return str(getattr(client, "_laqa_uri", "the configured URI"))
+
+
+def _check_k(k: Any, name: str) -> int:
+    if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= MAX_K:
+        raise InvalidInput(f"{name} must be an integer in 1..{MAX_K}", details={"field": name})
+    return int(k)
+
+
+def _record(row: dict[str, Any]) -> MemoryRecord:
+    emb = row.get("embedding")
+    return MemoryRecord(
+        **{f: row[f] for f in SCALAR_FIELDS},
+        embedding=() if emb is None else np.asarray(emb, dtype=np.float32),
+    )
+
+
+def _hit(row: dict[str, Any], score: float, source: Any) -> MemoryHit:
+    return MemoryHit(**{f: row[f] for f in SCALAR_FIELDS}, score=score, source=source)

@@ -1,0 +1,1 @@
+"""Collection rounds: the persisted state machine that runs pilots → GAE → MemCen → uploads."""

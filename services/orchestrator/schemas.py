@@ -1,0 +1,236 @@
+"""Request and response shapes of the fleet-manager API (``/rounds``)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Finite = {"allow_inf_nan": False}
+
+
+class Budgets(BaseModel):
+    """Communication budgets of the round (paper §II-B); defaults are the Town04 setting."""
+
+    model_config = ConfigDict(extra="forbid", **Finite)
+
+    bandwidth_hz: float = Field(1e7, gt=0, description="B")
+    deadline_s: float = Field(600.0, gt=0, description="T, the collection window")
+    noise_power_w: float = Field(1e-10, gt=0, description="σ² (−70 dBm = 1e-10 W)")
+    p_max_w: float = Field(0.1, gt=0, description="P_max per UAV")
+    p_sum_w: float = Field(0.3, gt=0, description="P_sum over the fleet")
+    pilot_time_s: float | None = Field(
+        None, ge=0, description="T_Pilot; computed from eq. (pilot-overhead) when absent"
+    )
+
+    @model_validator(mode="after")
+    def _pmax_le_psum(self) -> Budgets:
+        if self.pilot_time_s is not None and self.pilot_time_s >= self.deadline_s:
+            raise ValueError("pilot_time_s must be shorter than deadline_s")
+        return self
+
+
+class ExamSettings(BaseModel):
+    model_config = ConfigDict(extra="forbid", **Finite)
+
+    questions_per_uav: int | None = Field(10, ge=1, le=200, description="L_k")
+    total_questions: int | None = Field(None, ge=1, le=20000, description="L, split by η")
+    pilots_per_uav: int = Field(10, ge=1, le=1000, description="pilot frames each UAV sends")
+    pilot_ratio: float | None = Field(None, gt=0, le=1)
+    sampling: Literal["random", "keyframe"] = "random"
+    backend: str | None = None
+
+
+class UavCandidate(BaseModel):
+    model_config = ConfigDict(extra="forbid", **Finite)
+
+    id: str = Field(min_length=1, max_length=64)
+    platform: str = "multirotor"
+    payload_bits: float | None = Field(None, gt=0, description="S_k, full memory size")
+    frames_total: int | None = Field(None, ge=0)
+    coverage_m2: float | None = Field(None, ge=0, description="for SenCen")
+    similarity: float | None = Field(None, ge=-1, le=1, description="for SemCom")
+    eta: float | None = Field(None, ge=0)
+
+
+class ChannelSpec(BaseModel):
+    """Channel state: effective gains, complex vectors, or the scenario's channel source."""
+
+    model_config = ConfigDict(extra="forbid", **Finite)
+
+    gains: list[list[float]] | None = None
+    vectors: dict[str, list[list[float]]] | None = Field(
+        None, description='{"real": K×N, "imag": K×N}'
+    )
+    receiver: Literal["mrc", "irc"] = "mrc"
+    source: Literal["scenario"] | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> ChannelSpec:
+        given = [x is not None for x in (self.gains, self.vectors, self.source)]
+        if sum(given) != 1:
+            raise ValueError("give exactly one of gains, vectors or source")
+        if self.gains is not None:
+            k = len(self.gains)
+            if any(len(r) != k for r in self.gains):
+                raise ValueError(f"gains must be a square K×K matrix (got {k} rows)")
+            if any(v < 0 for r in self.gains for v in r):
+                raise ValueError("gains must be non-negative")
+        if self.vectors is not None and set(self.vectors) != {"real", "imag"}:
+            raise ValueError('vectors must have exactly the keys "real" and "imag"')
+        return self
+
+
+class FleetSpec(BaseModel):
+    """Who plays the UAV side: ``external`` drones, or a simulated ``scenario`` directory."""
+
+    model_config = ConfigDict(extra="forbid", **Finite)
+
+    kind: Literal["external", "scenario"] = "external"
+    scenario_dir: str | None = None
+    frame_limit: int | None = Field(None, ge=1)
+    uav_limit: int | None = Field(None, ge=1)
+    upload_batch: int = Field(500, ge=1, le=5000)
+    upload_wait_s: float | None = Field(None, gt=0)
+
+    @model_validator(mode="after")
+    def _dir(self) -> FleetSpec:
+        if self.kind == "scenario" and not self.scenario_dir:
+            raise ValueError("a scenario fleet needs scenario_dir")
+        return self
+
+
+class RoundCreate(BaseModel):
+    """``POST /rounds``: the candidates, their channel, the budgets and the solver."""
+
+    model_config = ConfigDict(extra="forbid", **Finite)
+
+    uavs: list[UavCandidate] | None = Field(
+        None, description="candidates; a scenario fleet defaults to all its UAVs"
+    )
+    channel: ChannelSpec | None = None
+    budgets: Budgets = Field(default_factory=Budgets)
+    solver: str = Field("pso", min_length=1, max_length=32)
+    mu: float | None = Field(None, ge=0, le=1)
+    exam: ExamSettings = Field(default_factory=ExamSettings)
+    eta_prior: dict[str, float] | None = None
+    fleet: FleetSpec = Field(default_factory=FleetSpec)
+    auto_close: bool = True
+    start: bool = Field(True, description="drive the round in the background right away")
+
+    @model_validator(mode="after")
+    def _check(self) -> RoundCreate:
+        if self.uavs is not None:
+            ids = [u.id for u in self.uavs]
+            if not ids:
+                raise ValueError("uavs must not be empty")
+            dup = sorted({i for i in ids if ids.count(i) > 1})
+            if dup:
+                raise ValueError(f"duplicate UAV ids {dup}")
+        elif self.fleet.kind != "scenario":
+            raise ValueError("uavs is required unless the fleet is a scenario")
+        if self.eta_prior is not None and any(v < 0 for v in self.eta_prior.values()):
+            raise ValueError("eta_prior values must be >= 0")
+        if self.channel is None and self.fleet.kind != "scenario":
+            raise ValueError("channel is required unless the fleet is a scenario")
+        return self
+
+
+class RoundAccepted(BaseModel):
+    id: int
+    state: str
+    url: str
+
+
+class UavStatus(BaseModel):
+    uav_id: str
+    score: float | None
+    qom: float | None
+    eta: float | None
+    selected: bool
+    power_w: float | None
+    rate_bps: float | None
+    payload_bits: float
+    pilot_bits: float
+    frames_total: int
+    frames_uploaded: int
+    frames_stored: int
+    upload_status: str
+    upload_fraction: float
+
+
+class UploadProgress(BaseModel):
+    deadline_s: float | None
+    frames_uploaded: int
+    frames_expected: int
+    complete: list[str]
+    incomplete: list[str]
+    pending: list[str]
+
+
+class RoundEventRead(BaseModel):
+    seq: int
+    from_state: str
+    to_state: str
+    at: str
+    detail: dict[str, Any] | None = None
+
+
+class RoundRead(BaseModel):
+    id: int
+    state: str
+    error: str | None
+    solver: str
+    exam_id: str | None
+    decision_version: int
+    uavs: list[UavStatus]
+    selected: list[str]
+    sum_rate_bps: float
+    objective: float | None
+    uploads: UploadProgress
+    result: dict[str, Any] | None
+    events: list[RoundEventRead]
+
+
+class DecisionRead(BaseModel):
+    """What a UAV reads to learn whether, and at what power, to upload."""
+
+    round_id: int
+    state: str
+    decision_version: int
+    deadline_s: float | None
+    pilot_time_s: float | None
+    selected: list[str]
+    power_w: dict[str, float]
+    rate_bps: dict[str, float]
+    upload: dict[str, bool]
+
+
+class ChannelUpdate(BaseModel):
+    """``POST /rounds/{id}/channel``: new channel state (fast time scale) and/or a new η prior
+    (task change, slow time scale)."""
+
+    model_config = ConfigDict(extra="forbid", **Finite)
+
+    at_s: float = Field(0.0, ge=0, description="mission time of this channel state")
+    channel: ChannelSpec | None = None
+    eta_prior: dict[str, float] | None = None
+
+    @model_validator(mode="after")
+    def _something(self) -> ChannelUpdate:
+        if self.channel is None and self.eta_prior is None:
+            raise ValueError("give channel, eta_prior, or both")
+        if self.eta_prior is not None and any(v < 0 for v in self.eta_prior.values()):
+            raise ValueError("eta_prior values must be >= 0")
+        return self
+
+
+class ChannelUpdateResult(BaseModel):
+    round_id: int
+    state: str
+    reselected: bool
+    at_s: float | None = None
+    power_w: dict[str, float] = Field(default_factory=dict)
+    rate_bps: dict[str, float] = Field(default_factory=dict)
+    feasible: bool = True
+    at_risk: list[str] = Field(default_factory=list)

@@ -1,0 +1,1 @@
+"""Question answering over the global memory: parser, lexicon, extractive reader, agent, /ask."""

@@ -1,0 +1,220 @@
+"""The extractive answerer: turns a parsed question and retrieved evidence into an answer.
+
+It reads only the retrieved memory (captions, poses, times, UAV ids), never ground truth:
+presence is YES iff some evidence caption mentions the entity; a position is the robust centre
+(medoid in x–y) of the mentioning frames' observer poses, or of projected detections when frames
+carry them; the UAVs and times are those of the mentioning frames.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from services.qa.lexicon import Lexicon, default_lexicon, matches, singular, tokens
+from services.qa.parser import ParsedQuestion
+
+AnswerType = Literal["yes_no", "where", "which", "when", "text", "unknown"]
+PositionSource = Literal["observer_pose", "projected_detection"]
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """One retrieved memory frame, as the reader and the /ask response see it.
+
+    ``detections`` optionally holds ``{"label", "position": [x, y, z]}`` objects projected from
+    the pose and camera geometry by whoever stored the frame.
+    """
+
+    memory_id: int
+    caption: str
+    pose: tuple[float, float, float, float, float, float]
+    time: float
+    uav_id: str
+    score: float
+    detections: tuple[dict[str, Any], ...] = ()
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "memory_id": self.memory_id,
+            "caption": self.caption,
+            "pose": list(self.pose),
+            "time": self.time,
+            "uav_id": self.uav_id,
+            "score": self.score,
+        }
+
+
+@dataclass
+class ReaderAnswer:
+    """The extractive answer; ``supporting_ids`` are the evidence frames that mention the target."""
+
+    type: AnswerType
+    answer: str
+    yes_no: bool | None = None
+    position: list[float] | None = None
+    position_source: PositionSource | None = None
+    time: float | None = None
+    times: list[float] = field(default_factory=list)
+    uav_ids: list[str] = field(default_factory=list)
+    supporting_ids: list[int] = field(default_factory=list)
+    match: str | None = None  # "strong" | "weak" | None
+
+
+def mentioning(
+    parsed: ParsedQuestion, evidence: Sequence[Evidence], *, lexicon: Lexicon | None = None
+) -> tuple[list[Evidence], str | None]:
+    """The evidence frames whose captions mention the target, and how well ("strong"/"weak").
+
+    Strong matches (right colour, or no colour asked) win; colourless mentions of a coloured
+    target count only when nothing better exists.
+    """
+    if parsed.entity is None:
+        return [], None
+    lex = lexicon or default_lexicon()
+    strong: list[Evidence] = []
+    weak: list[Evidence] = []
+    for ev in evidence:
+        grade = _caption_grade(parsed, ev.caption, lex)
+        if grade == "strong":
+            strong.append(ev)
+        elif grade == "weak":
+            weak.append(ev)
+    if strong:
+        return strong, "strong"
+    if weak:
+        return weak, "weak"
+    return [], None
+
+
+def _caption_grade(parsed: ParsedQuestion, caption: str, lex: Lexicon) -> str | None:
+    assert parsed.entity is not None
+    if parsed.free_text:
+        words = [singular(t) for t in tokens(caption)]
+        want = parsed.entity.label.split()
+        n = len(want)
+        for i in range(len(words) - n + 1):
+            if words[i : i + n] == want:
+                before = words[max(0, i - 3) : i]
+                if any(w in {"no", "without", "not", "never"} for w in before):
+                    continue
+                if parsed.colour is None or parsed.colour in before:
+                    return "strong"
+                return "weak"
+        return None
+    best = None
+    for m in lex.mentions(caption):
+        grade = matches(parsed.entity, parsed.colour, m)
+        if grade == "strong":
+            return "strong"
+        if grade == "weak":
+            best = "weak"
+    return best
+
+
+def medoid_index(points_xy: np.ndarray) -> int:
+    """Index of the point with the least summed x–y distance to the others.
+
+    Parameters
+    ----------
+    points_xy : (n, 2) float array, metres.
+    """
+    if len(points_xy) <= 2:
+        return 0
+    diff = points_xy[:, None, :] - points_xy[None, :, :]
+    return int(np.argmin(np.sqrt((diff**2).sum(-1)).sum(1)))
+
+
+def _positions(parsed: ParsedQuestion, frames: Sequence[Evidence], lex: Lexicon):
+    """Projected detections of the target when frames carry them, else observer poses."""
+    projected: list[tuple[list[float], Evidence]] = []
+    for ev in frames:
+        for det in ev.detections:
+            pos = det.get("position")
+            label = str(det.get("label", ""))
+            if pos is None or len(pos) < 2 or not all(math.isfinite(float(v)) for v in pos):
+                continue
+            mentions = lex.mentions(label)
+            hit = parsed.entity is not None and (
+                (parsed.free_text and parsed.entity.label in label.lower())
+                or any(matches(parsed.entity, parsed.colour, m) for m in mentions)
+            )
+            if hit:
+                xyz = [float(v) for v in pos][:3]
+                projected.append((xyz + [0.0] * (3 - len(xyz)), ev))
+    if projected:
+        return [p for p, _ in projected], "projected_detection"
+    return [list(ev.pose[:3]) for ev in frames], "observer_pose"
+
+
+def read(
+    parsed: ParsedQuestion, evidence: Sequence[Evidence], *, lexicon: Lexicon | None = None
+) -> ReaderAnswer:
+    """Answer ``parsed`` from ``evidence`` alone; ``unknown`` when the family is not known."""
+    lex = lexicon or default_lexicon()
+    if parsed.family == "unknown" or parsed.entity is None:
+        return ReaderAnswer(
+            "unknown",
+            "I cannot answer that from the memory: I only understand presence, where, which-UAV "
+            "and when questions about things the drones saw.",
+        )
+    frames, grade = mentioning(parsed, evidence, lexicon=lex)
+    target = parsed.target_text
+    ids = [ev.memory_id for ev in frames]
+    if parsed.family == "yes_no":
+        if frames:
+            uavs = sorted({ev.uav_id for ev in frames})
+            return ReaderAnswer(
+                "yes_no",
+                f"Yes, a {target} was seen by {', '.join(uavs)}.",
+                yes_no=True,
+                uav_ids=uavs,
+                supporting_ids=ids,
+                match=grade,
+            )
+        return ReaderAnswer("yes_no", f"No, the memory holds no {target}.", yes_no=False)
+    if not frames:
+        return ReaderAnswer(
+            "unknown", f"I found no {target} in the memory, so I cannot say {parsed.family}."
+        )
+    if parsed.family == "where":
+        points, source = _positions(parsed, frames, lex)
+        arr = np.asarray(points, dtype=float)
+        pos = [round(float(v), 3) for v in arr[medoid_index(arr[:, :2])]]
+        how = "as projected from the camera" if source == "projected_detection" else (
+            "from the drone's position when it saw it"
+        )
+        return ReaderAnswer(
+            "where",
+            f"The {target} is at [{pos[0]:.2f}, {pos[1]:.2f}, {pos[2]:.2f}] ({how}).",
+            position=pos,
+            position_source=source,
+            uav_ids=sorted({ev.uav_id for ev in frames}),
+            supporting_ids=ids,
+            match=grade,
+        )
+    if parsed.family == "which":
+        uavs = sorted({ev.uav_id for ev in frames})
+        return ReaderAnswer(
+            "which",
+            f"The {target} was seen by {', '.join(uavs)}.",
+            uav_ids=uavs,
+            supporting_ids=ids,
+            match=grade,
+        )
+    # when: the best-scored mentioning frame's time; every sighting time goes with it
+    best = max(frames, key=lambda ev: ev.score)
+    times = sorted({round(ev.time, 3) for ev in frames})
+    return ReaderAnswer(
+        "when",
+        f"The {target} was seen at t = {best.time:.1f} s (by {best.uav_id}).",
+        time=float(best.time),
+        times=times,
+        uav_ids=sorted({ev.uav_id for ev in frames}),
+        supporting_ids=ids,
+        match=grade,
+    )

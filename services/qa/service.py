@@ -1,0 +1,254 @@
+"""QA service functions: answer a question, read past answers, manage coordinate frames.
+
+Plain functions over a SQLAlchemy session (flush only; the caller commits) and a memory store,
+so the API, the CLI and benchmarks share one path. The agent itself lives in
+:mod:`services.qa.agent`; this module adds validation, memory views, frames and persistence.
+"""
+
+from __future__ import annotations
+
+import uuid
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from services.config import Settings
+from services.errors import AppError, BackendUnavailable, InvalidInput, NotFound
+from services.memory.retriever import MemoryRetriever
+from services.memory.schemas import MemoryFilter
+from services.qa import frames as frames_mod
+from services.qa.agent import AgentResult, answer_question
+from services.qa.models import Ask, CoordinateFrame
+from services.qa.schemas import (
+    AskRead,
+    AskRequest,
+    CoordinateFrameCreate,
+    CoordinateFrameRead,
+    EvidenceRead,
+)
+
+
+class _EmptyTolerantRetriever:
+    """A retriever that reads a missing collection as an empty memory, not a server error.
+
+    A fresh stack whose memory was never written has no collections yet; a question to it
+    deserves ``unknown``, not a 500.
+    """
+
+    def __init__(self, inner: MemoryRetriever) -> None:
+        self.inner = inner
+
+    def _safe(self, fn: Any, *args: Any, **kwargs: Any) -> list[Any]:
+        try:
+            return fn(*args, **kwargs)
+        except BackendUnavailable:
+            raise
+        except AppError as exc:
+            low = exc.message.lower()
+            if "not found" in low or "not exist" in low or "can't find" in low:
+                return []
+            raise
+
+    def search_text(self, query: str, *, k: int) -> list[Any]:
+        return self._safe(self.inner.search_text, query, k=k)
+
+    def search_position(self, xyz: Any, *, k: int, radius_m: float | None = None) -> list[Any]:
+        return self._safe(self.inner.search_position, xyz, k=k, radius_m=radius_m)
+
+    def search_time(self, t0: float, t1: float, *, k: int) -> list[Any]:
+        return self._safe(self.inner.search_time, t0, t1, k=k)
+
+
+def memory_filter(request: AskRequest) -> MemoryFilter | None:
+    """The memory view a request may read (UAVs, time window, memory version)."""
+    window = tuple(request.time_window) if request.time_window is not None else None
+    f = MemoryFilter(
+        uav_ids=request.uav_ids, time_window=window, max_round=request.memory_version
+    )
+    return None if f.is_empty() else f
+
+
+def get_transform(session: Session, name: str | None) -> tuple[str, frames_mod.RigidTransform]:
+    """The transform to a named frame; unknown names are a 422 naming the field."""
+    if name is None or name in frames_mod.IDENTITY_NAMES:
+        return (name or frames_mod.MEMORY_FRAME), frames_mod.IDENTITY
+    row = session.get(CoordinateFrame, name)
+    if row is None:
+        raise InvalidInput(
+            f"coordinate_frame: unknown coordinate frame {name!r} (register it with "
+            "POST /coordinate-frames)",
+            details={"field": "coordinate_frame", "value": name},
+        )
+    return name, frames_mod.RigidTransform(
+        np.asarray(row.rotation, dtype=float), np.asarray(row.translation, dtype=float)
+    )
+
+
+def _load_llm(settings: Settings, backend: str) -> Any:
+    try:
+        from services.llm import get_llm
+    except ImportError as exc:
+        raise BackendUnavailable(
+            f"the {backend!r} backend is not installed in this build",
+            details={"backend": backend},
+        ) from exc
+    return get_llm(settings.model_copy(update={"llm_backend": backend}))
+
+
+def ask(
+    session: Session,
+    *,
+    store: Any,
+    embedder: Any,
+    settings: Settings,
+    request: AskRequest,
+    llm: Any = None,
+) -> AskRead:
+    """Answer ``request`` from the global memory, store the answer and its trace, return it.
+
+    Raises InvalidInput (422) for an over-long question or an unknown coordinate frame,
+    BackendUnavailable (503) when Milvus or the model cannot be reached.
+    """
+    if len(request.question) > settings.max_question_chars:
+        raise InvalidInput(
+            f"question: longer than {settings.max_question_chars} characters "
+            f"({len(request.question)})",
+            details={"field": "question", "max_chars": settings.max_question_chars},
+        )
+    frame_name, transform = get_transform(session, request.coordinate_frame)
+    backend = request.backend or settings.llm_backend
+    if backend != "extractive" and llm is None:
+        llm = _load_llm(settings, backend)
+    retriever = _EmptyTolerantRetriever(
+        MemoryRetriever(store, embedder, collection="global", base_filter=memory_filter(request))
+    )
+    result = answer_question(
+        retriever,
+        request.question,
+        backend=backend,  # type: ignore[arg-type]
+        llm=llm,
+        top_k=request.top_k or settings.qa_top_k,
+        max_rounds=request.max_rounds or settings.qa_max_rounds,
+        timeout_s=settings.qa_timeout_s,
+        max_attempts=2,  # our own checks; the backend retries its schema itself
+    )
+    read = to_read(result, str(uuid.uuid4()), request.question, frame_name, transform)
+    session.add(
+        Ask(
+            id=read.id,
+            question=request.question,
+            answer_type=read.type,
+            backend=read.backend,
+            request=request.model_dump(mode="json"),
+            response=read.model_dump(mode="json"),
+            trace=read.trace,
+            latency_ms=read.latency_ms,
+        )
+    )
+    session.flush()
+    return read
+
+
+def to_read(
+    result: AgentResult,
+    ask_id: str,
+    question: str,
+    frame_name: str = frames_mod.MEMORY_FRAME,
+    transform: frames_mod.RigidTransform = frames_mod.IDENTITY,
+) -> AskRead:
+    """The response for an agent result, positions and poses expressed in ``frame_name``."""
+    position = result.position
+    if position is not None:
+        position = frames_mod.transform_position(transform, position)
+    evidence = [
+        EvidenceRead(
+            memory_id=ev.memory_id,
+            caption=ev.caption,
+            pose=frames_mod.transform_pose(transform, ev.pose),
+            time=ev.time,
+            uav_id=ev.uav_id,
+            score=ev.score,
+        )
+        for ev in result.evidence
+    ]
+    answer = result.answer
+    if position is not None and result.position is not None and transform is not frames_mod.IDENTITY:
+        answer = (
+            f"{answer} In frame {frame_name!r}: [{position[0]:.2f}, {position[1]:.2f}, "
+            f"{position[2]:.2f}]."
+        )
+    return AskRead(
+        id=ask_id,
+        question=question,
+        answer=answer,
+        type=result.type,  # type: ignore[arg-type]
+        yes_no=result.yes_no,
+        position=position,
+        position_source=result.position_source,  # type: ignore[arg-type]
+        coordinate_frame=frame_name,
+        time=result.time,
+        uav_ids=result.uav_ids,
+        evidence=evidence,
+        rounds=result.rounds,
+        backend=result.backend,
+        trace=result.trace,
+        latency_ms=result.latency_ms,
+    )
+
+
+def get_ask(session: Session, ask_id: str) -> AskRead:
+    row = session.get(Ask, ask_id)
+    if row is None:
+        raise NotFound(f"unknown ask id {ask_id!r}", details={"field": "id"})
+    return AskRead.model_validate(row.response)
+
+
+def create_frame(session: Session, body: CoordinateFrameCreate) -> tuple[CoordinateFrameRead, bool]:
+    """Register (or replace) a named frame; returns it and whether it is new."""
+    if body.name in frames_mod.IDENTITY_NAMES:
+        raise InvalidInput(
+            f"name: {body.name!r} is the memory's own frame and cannot be redefined",
+            details={"field": "name"},
+        )
+    transform = frames_mod.make_transform(body.rotation, body.translation)
+    row = session.get(CoordinateFrame, body.name)
+    created = row is None
+    rotation = [[float(v) for v in r] for r in transform.rotation]
+    translation = [float(v) for v in transform.translation]
+    if row is None:
+        row = CoordinateFrame(
+            name=body.name, rotation=rotation, translation=translation, description=body.description
+        )
+        session.add(row)
+    else:
+        row.rotation, row.translation, row.description = rotation, translation, body.description
+    session.flush()
+    return _frame_read(row), created
+
+
+def get_frame(session: Session, name: str) -> CoordinateFrameRead:
+    if name in frames_mod.IDENTITY_NAMES:
+        return CoordinateFrameRead(
+            name=name, rotation=np.eye(3).tolist(), translation=[0.0, 0.0, 0.0],
+            description="the memory's own frame",
+        )  # fmt: skip
+    row = session.get(CoordinateFrame, name)
+    if row is None:
+        raise NotFound(f"unknown coordinate frame {name!r}", details={"field": "name"})
+    return _frame_read(row)
+
+
+def list_frames(session: Session) -> list[CoordinateFrameRead]:
+    rows = session.scalars(select(CoordinateFrame).order_by(CoordinateFrame.name)).all()
+    return [_frame_read(r) for r in rows]
+
+
+def _frame_read(row: CoordinateFrame) -> CoordinateFrameRead:
+    return CoordinateFrameRead(
+        name=row.name,
+        rotation=row.rotation,
+        translation=row.translation,
+        description=row.description or "",
+    )

@@ -1,0 +1,56 @@
+"""One call that makes a scenario directory: generate, render (optional), write, draw the map."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from services.errors import Conflict
+from services.simulator.captions import CaptionErrors
+from services.simulator.generate import generate_scenario
+from services.simulator.scenario import MANIFEST, Scenario, write_scenario
+
+MAP_FILE = "map.png"
+
+
+def simulate(
+    preset: str,
+    out_dir: str | Path,
+    *,
+    seed: int = 0,
+    n_uavs: int | None = None,
+    frames_per_uav: int | None = None,
+    images: bool = False,
+    draw_map: bool = True,
+    errors: CaptionErrors | None = None,
+    n_antennas: int | None = None,
+    overwrite: bool = False,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> Scenario:
+    """Generate ``preset`` with ``seed`` into ``out_dir`` (must be empty unless ``overwrite``).
+
+    The directory is written in full or not touched beyond what was written so far; an existing
+    scenario is never silently mixed with a new one.
+    """
+    root = Path(out_dir)
+    if root.exists() and any(root.iterdir()) and not overwrite:
+        if (root / MANIFEST).exists():
+            raise Conflict(f"{root} already holds a scenario; pass overwrite to replace it",
+                           details={"field": "out"})
+        raise Conflict(f"{root} is not empty", details={"field": "out"})
+    scenario = generate_scenario(preset, seed=seed, n_uavs=n_uavs, frames_per_uav=frames_per_uav,
+                                 errors=errors, n_antennas=n_antennas, progress=progress)
+    root.mkdir(parents=True, exist_ok=True)
+    if images:
+        from services.simulator.render import render_frames
+
+        render_frames(scenario, root,
+                      progress=(lambda d, t: progress("images", d, t)) if progress else None)
+    write_scenario(scenario, root)
+    if draw_map:
+        from services.simulator.render import render_map
+
+        render_map(scenario, root / MAP_FILE)
+    if progress:
+        progress("write", 1, 1)
+    return scenario

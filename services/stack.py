@@ -1,0 +1,276 @@
+"""The embedded stack's process supervisor (what ``laqa up`` runs).
+
+Starts, in order: the loopback Milvus Lite server (when the settings point at it and nobody
+serves it yet), the Alembic migrations, the retry of frames a previous run left unfinished, the
+API (``uvicorn api.main:app`` or one ``api.<service>:app``) and a Celery worker. Every child
+runs in its own process group with the same ``LAQA_*`` environment, so it sees the same settings;
+stopping the stack stops them in reverse order (SIGTERM, then SIGKILL after a grace period).
+A child that dies on its own brings the stack down instead of leaving half a stack running.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from services.config import Settings
+from services.memory.server import MilvusLiteServer, port_open
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SERVICES = ("ingestion", "qa", "allocation", "gae", "orchestrator")
+STATE_FILE = "stack.json"
+
+
+@dataclass
+class Child:
+    """One supervised process."""
+
+    name: str
+    process: subprocess.Popen[bytes]
+    url: str = ""
+    note: str = ""
+    log_path: Path | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+
+def child_env(settings: Settings) -> dict[str, str]:
+    """The environment every child gets: the parent's plus the resolved storage settings."""
+    env = dict(os.environ)
+    env.update(
+        {
+            "LAQA_DATA_DIR": str(settings.data_dir),
+            "LAQA_DATABASE_URL": settings.database_url,
+            "LAQA_MILVUS_URI": settings.milvus_uri,
+            "LAQA_MILVUS_PORT": str(settings.milvus_port),
+            "LAQA_MILVUS_COLLECTION_PREFIX": settings.milvus_collection_prefix,
+            "LAQA_BLOB_ROOT": str(settings.blob_root),
+            "LAQA_BROKER_URL": settings.broker_url,
+            "LAQA_RESULT_BACKEND": settings.result_backend,
+            "LAQA_HOST": settings.host,
+            "LAQA_PORT": str(settings.port),
+            "HF_HUB_OFFLINE": env.get("HF_HUB_OFFLINE", "1"),
+            "TRANSFORMERS_OFFLINE": env.get("TRANSFORMERS_OFFLINE", "1"),
+            "TOKENIZERS_PARALLELISM": env.get("TOKENIZERS_PARALLELISM", "false"),
+        }
+    )
+    path = env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = str(REPO_ROOT) + (os.pathsep + path if path else "")
+    return env
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child
+    """Linux: the child gets SIGTERM if ``laqa up`` itself is killed (no orphans)."""
+    os.setsid()
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def wait_http(url: str, *, timeout_s: float, process: subprocess.Popen[bytes] | None) -> None:
+    """Poll ``url`` until it answers 200; fail fast if ``process`` exits first."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if process is not None and process.poll() is not None:
+            raise RuntimeError(f"{url}: the process exited with code {process.returncode}")
+        with contextlib.suppress(httpx.HTTPError):
+            if httpx.get(url, timeout=2.0).status_code == 200:
+                return
+        time.sleep(0.2)
+    raise TimeoutError(f"{url} did not answer within {timeout_s:.0f} s")
+
+
+@dataclass
+class Stack:
+    """The processes of one embedded stack.
+
+    ``service`` is ``"all"`` (every router in one process, plus a worker), one of
+    :data:`SERVICES` (that app alone) or ``"worker"`` (the Celery worker alone).
+    """
+
+    settings: Settings
+    service: str = "all"
+    worker: bool = True
+    start_timeout_s: float = 180.0
+    children: list[Child] = field(default_factory=list)
+    milvus: MilvusLiteServer | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def log_dir(self) -> Path:
+        return self.settings.data_dir / "logs"
+
+    @property
+    def api_url(self) -> str:
+        return f"http://{self.settings.host}:{self.settings.port}"
+
+    def start(self) -> Stack:
+        """Bring everything up; on any failure stop what already started and re-raise."""
+        if self.service not in ("all", "worker", *SERVICES):
+            raise ValueError(f"unknown service {self.service!r}")
+        self.settings.data_dir.mkdir(parents=True, exist_ok=True)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self._start_milvus()
+            from services.db.migrate import upgrade
+
+            upgrade(self.settings.database_url)
+            if self.service in ("all", "ingestion"):
+                self._retry_unfinished()
+            if self.service != "worker":
+                self._start_api()
+            if self.service == "worker" or (self.service == "all" and self.worker):
+                self._start_worker()
+            self._write_state()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _start_milvus(self) -> None:
+        s = self.settings
+        if not s.embedded_milvus:
+            self.notes.append(f"Milvus: external at {s.milvus_uri}")
+            return
+        if port_open("127.0.0.1", s.milvus_port):
+            self.notes.append(f"Milvus: reusing the server already on port {s.milvus_port}")
+            return
+        self.milvus = MilvusLiteServer(data_dir=s.milvus_data_dir, port=s.milvus_port)
+        self.milvus.start(log_path=self.log_dir / "milvus.log", timeout_s=self.start_timeout_s)
+        assert self.milvus.process is not None
+        self.children.append(
+            Child("milvus-lite", self.milvus.process, self.milvus.uri, str(s.milvus_data_dir),
+                  self.log_dir / "milvus.log")
+        )
+
+    def _retry_unfinished(self) -> None:
+        """Finish frames a previous run left pending or failed (crash, Milvus outage)."""
+        from services.db.session import get_engine, session_scope
+        from services.ingestion import service as ingestion
+
+        engine = get_engine(self.settings)
+        with session_scope(engine) as session:
+            if ingestion.count_unfinished(session) == 0:
+                return
+            from services.blobs import get_blob_store
+            from services.embedding import get_embedder
+            from services.memory.client import open_store
+
+            embedder = get_embedder(self.settings)
+            ctx = ingestion.IngestContext(
+                store=open_store(self.settings, dim=embedder.dim),
+                embedder=embedder,
+                blobs=get_blob_store(self.settings),
+                settings=self.settings,
+            )
+            rep = ingestion.retry_pending(session, ctx)
+        self.notes.append(f"retried {rep.attempted} unfinished frames: {rep.stored} stored")
+
+    def _spawn(self, name: str, cmd: list[str], log_name: str) -> Child:
+        log_path = self.log_dir / log_name
+        log = open(log_path, "ab")  # noqa: SIM115 - the child owns it
+        try:
+            proc = subprocess.Popen(  # noqa: S603
+                cmd,
+                cwd=REPO_ROOT,
+                env=child_env(self.settings),
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                preexec_fn=_die_with_parent if sys.platform == "linux" else None,  # noqa: PLW1509
+                start_new_session=sys.platform != "linux",
+            )
+        finally:
+            log.close()
+        child = Child(name, proc, log_path=log_path)
+        self.children.append(child)
+        return child
+
+    def _start_api(self) -> None:
+        module = "api.main" if self.service == "all" else f"api.{self.service}"
+        s = self.settings
+        cmd = [sys.executable, "-m", "uvicorn", f"{module}:app", "--host", s.host]
+        cmd += ["--port", str(s.port), "--log-level", "warning"]
+        child = self._spawn(f"api ({module})", cmd, "api.log")
+        child.url = self.api_url
+        child.note = f"{self.api_url}/docs"
+        wait_http(f"{self.api_url}/healthz", timeout_s=self.start_timeout_s, process=child.process)
+
+    def _start_worker(self) -> None:
+        if not (REPO_ROOT / "workers" / "celery_app.py").exists():
+            self.notes.append("worker: workers/celery_app.py not present, none started")
+            return
+        cmd = [sys.executable, "-m", "celery", "-A", "workers.celery_app", "worker"]
+        cmd += ["--loglevel", "INFO", "--concurrency", "1", "-n", f"laqa-{os.getpid()}@%h"]
+        cmd += ["-B", "--schedule", str(self.settings.data_dir / "celerybeat-schedule")]
+        child = self._spawn("celery worker", cmd, "worker.log")
+        child.url = self.settings.broker_url
+        child.note = "GAE exam jobs (+ beat: stale-job reaper)"
+        time.sleep(0.5)
+        if not child.alive():
+            raise RuntimeError(f"the Celery worker exited at start; see {child.log_path}")
+
+    def _write_state(self) -> None:
+        state = {
+            "pid": os.getpid(),
+            "api_url": self.api_url if self.service != "worker" else None,
+            "children": [
+                {"name": c.name, "pid": c.pid, "url": c.url, "log": str(c.log_path)}
+                for c in self.children
+            ],
+        }
+        (self.settings.data_dir / STATE_FILE).write_text(json.dumps(state, indent=2))
+
+    def rows(self) -> list[tuple[str, str, str, str]]:
+        """``(component, pid, where, note)`` for the table ``laqa up`` prints."""
+        out = [(c.name, str(c.pid), c.url, c.note) for c in self.children]
+        out.append(("database", "-", self.settings.database_url, "migrated to head"))
+        out.append(("blobs", "-", str(self.settings.blob_root), ""))
+        return out
+
+    def dead_child(self) -> Child | None:
+        return next((c for c in self.children if not c.alive()), None)
+
+    def wait(self, stop_requested: Any) -> Child | None:
+        """Block until ``stop_requested()`` is true or a child dies (returned)."""
+        while not stop_requested():
+            dead = self.dead_child()
+            if dead is not None:
+                return dead
+            time.sleep(0.25)
+        return None
+
+    def stop(self, *, grace_s: float = 15.0) -> None:
+        """Stop children in reverse start order: SIGTERM to each group, SIGKILL if it lingers."""
+        for child in reversed(self.children):
+            if child.alive():
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(child.pid, signal.SIGTERM)
+            try:
+                child.process.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(child.pid, signal.SIGKILL)
+                child.process.wait(timeout=grace_s)
+            # the group may hold grandchildren (celery pool processes): make sure they go too
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(child.pid, signal.SIGKILL)
+        self.children.clear()
+        with contextlib.suppress(FileNotFoundError):
+            (self.settings.data_dir / STATE_FILE).unlink()

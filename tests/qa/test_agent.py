@@ -1,0 +1,76 @@
+"""The extractive agent over a real Milvus Lite server and the real embedding model."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.memory.retriever import MemoryRetriever
+from services.memory.schemas import MemoryFilter
+from services.qa.agent import answer_question
+from services.qa.scoring import judge
+
+
+def ret(memory, **filters) -> MemoryRetriever:
+    f = MemoryFilter(**filters) if filters else None
+    return MemoryRetriever(memory.store, memory.embedder, base_filter=f)
+
+
+def test_presence_yes_and_no(memory):
+    yes = answer_question(ret(memory), "Was a fire engine spotted anywhere?")
+    assert yes.type == "yes_no" and yes.yes_no is True
+    assert set(yes.uav_ids) == {"uav-01", "uav-02"}
+    assert yes.supporting_ids and set(yes.supporting_ids) <= {1, 2, 3}
+    assert yes.evidence[0].memory_id in yes.supporting_ids
+
+    no = answer_question(ret(memory), "Is there a red car?")
+    assert no.yes_no is False
+    assert no.rounds >= 2  # rephrased before saying no
+    assert [s for s in no.trace if s.get("tool") == "search_text"][1]["args"]["query"] != (
+        "Is there a red car?"
+    )
+
+
+def test_colour_is_respected(memory):
+    assert answer_question(ret(memory), "Is there a blue car?").yes_no is True
+    assert answer_question(ret(memory), "Is there a purple car?").yes_no is False
+
+
+def test_where_which_when(memory):
+    where = answer_question(ret(memory), "Where exactly is the fire truck?")
+    assert where.type == "where" and where.position_source == "observer_pose"
+    assert judge("where", {"position": [102.0, 201.0]}, where.as_dict())
+    assert not any(s.get("tool") == "search_position" for s in where.trace)  # 3 sightings do
+
+    which = answer_question(ret(memory), "Which drone filmed the statue?")
+    assert which.type == "which" and which.uav_ids == ["uav-03"]
+
+    when = answer_question(ret(memory), "When did the taxi appear?")
+    assert when.type == "when" and when.time == pytest.approx(111.0)
+
+    court = answer_question(ret(memory), "Could you take me to the basketball court?")
+    assert court.position == [70.5, 1.2, 30.0]
+    # one sighting is corroborated with a position-tool round around it
+    assert any(s.get("tool") == "search_position" for s in court.trace)
+
+
+def test_filters_limit_what_the_agent_sees(memory):
+    only3 = answer_question(ret(memory, uav_ids=["uav-03"]), "Is there a fire truck?")
+    assert only3.yes_no is False
+    m0 = answer_question(ret(memory, max_round=0), "Is there a taxi?")  # the taxi joined in round 2
+    assert m0.yes_no is False
+    assert answer_question(ret(memory, max_round=2), "Is there a taxi?").yes_no is True
+    early = answer_question(ret(memory, time_window=(0.0, 20.0)), "Which UAV saw the fire truck?")
+    assert early.uav_ids == ["uav-01"]
+
+
+def test_unknown_question_returns_evidence_honestly(memory):
+    res = answer_question(ret(memory), "What is the meaning of life?")
+    assert res.type == "unknown" and res.yes_no is None and res.position is None
+    assert res.rounds == 1 and res.evidence  # what it found is still shown
+
+
+def test_bounded_rounds_and_timeout(memory):
+    res = answer_question(ret(memory), "Is there a tractor?", max_rounds=1)
+    assert res.rounds == 1 and res.yes_no is False
+    res = answer_question(ret(memory), "Is there a tractor?", timeout_s=0.0)
+    assert res.rounds == 0 and any(s.get("step") == "timeout" for s in res.trace)

@@ -1,0 +1,62 @@
+from __future__ import annotations
+
+from collections import Counter
+
+import pytest
+
+from services.simulator.classes import TOWN04_LABELS, find_labels
+from services.simulator.generate import generate_scenario
+from services.simulator.questions import check_answerable
+
+
+def test_town04_question_set_matches_paper(town04_full):
+    qs = town04_full.questions
+    assert len(qs) == 30
+    assert Counter(q.type for q in qs) == {"yes_no": 10, "where": 10, "which": 10}
+    neg = [q for q in qs if q.object_id is None]
+    assert neg and all(q.type == "yes_no" and q.expected["yes_no"] is False for q in neg)
+    placed = {o.label for o in town04_full.objects}
+    assert placed == set(TOWN04_LABELS)
+    assert all(q.label not in placed for q in neg)
+    assert len({q.question for q in qs}) > 20  # varied phrasings
+    for q in qs:
+        assert find_labels(q.question) == [q.label]
+    assert check_answerable(qs, town04_full.objects, town04_full.observations) == []
+
+
+@pytest.mark.parametrize("preset,frames", [("gae5", 200), ("town05", 200), ("campus", 200)])
+def test_every_question_answerable_from_ground_truth(preset, frames):
+    sc = generate_scenario(preset, seed=4, frames_per_uav=frames)
+    assert sc.questions
+    assert check_answerable(sc.questions, sc.objects, sc.observations) == []
+    for q in sc.questions:
+        if q.object_id is not None:
+            obj = sc.object(q.object_id)
+            assert q.expected["uav_ids"] == obj.seen_by and obj.seen_by
+            t0, t1 = q.expected["time_windows"][0]
+            assert t0 <= t1
+
+
+def test_check_answerable_catches_wrong_expectations(town04_full):
+    import copy
+
+    qs = copy.deepcopy(town04_full.questions)
+    pos = next(q for q in qs if q.object_id is not None)
+    pos.expected["uav_ids"] = ["uav-99"]
+    neg = next(q for q in qs if q.object_id is None)
+    neg.label = town04_full.objects[0].label
+    problems = check_answerable(qs, town04_full.objects, town04_full.observations)
+    assert any(pos.id in p for p in problems) and any(neg.id in p for p in problems)
+
+
+def test_gae5_abnormal_objects_per_uav():
+    sc = generate_scenario("gae5", seed=9, frames_per_uav=300)
+    assert sc.manifest.initial_memory_uavs == ["uav-05"]
+    # placement: UAV k has k-1 abnormal objects on its own route
+    abnormal = [o for o in sc.objects if o.abnormal]
+    assert len(abnormal) == 0 + 1 + 2 + 3 + 4
+    assert len({o.label for o in abnormal}) == 10
+    seen = Counter(u for o in abnormal for u in o.seen_by)
+    for k in range(1, 5):
+        assert seen[f"uav-{k + 1:02d}"] >= k  # its own k objects (others may overlap)
+    assert all(q.label in {o.label for o in abnormal} for q in sc.questions if q.object_id)
