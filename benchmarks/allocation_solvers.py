@@ -23,6 +23,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from services.allocation.problem import evaluate
 from services.allocation.solvers import available_solvers, solve
 from services.allocation.town04 import town04_instance
 from services.allocation.waterfilling import capped_water_filling
@@ -51,19 +52,26 @@ def quality_table(
                 except Exception as exc:  # a solver that cannot run here (e.g. no weights)
                     errors[name] = f"{type(exc).__name__}: {exc}"[:120]
                     continue
-                from services.allocation.problem import evaluate
-
                 _, rate = evaluate(inst, d.power_w)
-                r = rows.setdefault((name, k), {m: [] for m in ("gae", "n", "rate", "t", "frac", "ok")})
-                r["gae"].append(float(inst.gae_score[d.selected].sum()))
+                # count only uploads that complete (FairCen/Greedy may select more)
+                done = np.zeros(k, dtype=bool)
+                done[d.diagnostics["delivered"]] = True
+                done &= d.selected
+                metrics = ("gae", "n", "rate", "t", "frac", "ok")
+                r = rows.setdefault((name, k), {m: [] for m in metrics})
+                r["gae"].append(float(inst.gae_score[done].sum()))
                 r["n"].append(float(d.selected.sum()))
                 r["rate"].append(float(rate.sum()) / 1e6)
                 r["t"].append(d.solve_time_s)
-                r["frac"].append(d.objective / opt if opt > 0 else 1.0)
+                value = float(inst.weights[done].sum())
+                r["frac"].append(value / opt if opt > 0 else 1.0)
                 r["ok"].append(float(d.feasible))
             progress.advance(task)
     lines = [
         f"### Table II: {qom} weights, {receiver.upper()}, {n_inst} instances per K",
+        "",
+        "Sum GAE score and fraction of exact count completed uploads only; UAVs counts the "
+        "selected ones (FairCen selects all, Greedy those given power).",
         "",
         "| solver | K | sum GAE score | UAVs | sum rate (Mbit/s) | time (ms, median) "
         "| fraction of exact (mean / min) | feasible |",

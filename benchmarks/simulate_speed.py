@@ -27,15 +27,17 @@ with tempfile.TemporaryDirectory() as d:
     sc = simulate(sys.argv[1], d + "/sc", seed=int(sys.argv[3]), n_uavs=int(sys.argv[2]),
                   draw_map=False)
     wall = time.perf_counter() - t1
+    size = sum(p.stat().st_size for p in __import__("pathlib").Path(d, "sc").rglob("*")
+               if p.is_file())
     # baseline measured in the same run: only serialising the finished scenario again
     from services.simulator.scenario import write_scenario
     t2 = time.perf_counter()
     write_scenario(sc, d + "/again")
     write_s = time.perf_counter() - t2
-    size = sum(p.stat().st_size for p in __import__("pathlib").Path(d).rglob("*") if p.is_file())
 rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"wall_s": wall, "write_s": write_s, "import_s": t_import, "peak_rss_mb": rss_kb / 1024,
-                  "frames": len(sc.frames), "questions": len(sc.questions),
+print(json.dumps({"wall_s": wall, "write_s": write_s, "import_s": t_import,
+                  "peak_rss_mb": rss_kb / 1024, "frames": len(sc.frames),
+                  "questions": len(sc.questions),
                   "observations": len(sc.observations), "bytes": size}))
 """
 
@@ -52,21 +54,30 @@ def main() -> None:
     for i in range(args.repeat):
         out = subprocess.run(
             [sys.executable, "-c", CHILD, args.scenario, str(args.uavs), str(args.seed + i)],
-            capture_output=True, text=True, cwd=root, check=True,
+            capture_output=True,
+            text=True,
+            cwd=root,
+            check=True,
         )
         runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
     walls = [r["wall_s"] for r in runs]
     rss = max(r["peak_rss_mb"] for r in runs)
     r0 = runs[0]
     load = os.getloadavg()[0]
-    print(f"scenario {args.scenario}, {args.uavs} UAVs: {r0['frames']} frames, "
-          f"{r0['observations']} observations, {r0['questions']} questions, "
-          f"{r0['bytes'] / 1e6:.1f} MB on disk")
-    print(f"wall time (generate + write, no images): best {min(walls):.2f} s, "
-          f"median {statistics.median(walls):.2f} s over {len(walls)} runs (target < 30 s)")
+    print(
+        f"scenario {args.scenario}, {args.uavs} UAVs: {r0['frames']} frames, "
+        f"{r0['observations']} observations, {r0['questions']} questions, "
+        f"{r0['bytes'] / 1e6:.1f} MB on disk"
+    )
+    print(
+        f"wall time (generate + write, no images): best {min(walls):.2f} s, "
+        f"median {statistics.median(walls):.2f} s over {len(walls)} runs (target < 30 s)"
+    )
     ws = statistics.median(r["write_s"] for r in runs)
-    print(f"baseline (re-writing the finished files only): {ws:.2f} s -> generation costs "
-          f"{statistics.median(walls) / ws:.1f}x plain serialisation")
+    print(
+        f"baseline (re-writing the finished files only): {ws:.2f} s -> generation costs "
+        f"{statistics.median(walls) / ws:.1f}x plain serialisation"
+    )
     print(f"peak RSS: {rss:.0f} MB (target < 2048 MB); import time {r0['import_s']:.2f} s")
     print(f"machine load (1-min average) {load:.2f} on {os.cpu_count()} cores")
 

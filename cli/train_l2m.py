@@ -82,12 +82,12 @@ def register(app: typer.Typer) -> None:
 
     @app.command("train-dqn")
     def train_dqn_cmd(
-        episodes: int = typer.Option(3000, "--episodes", min=1, help="Training episodes."),
+        episodes: int = typer.Option(2000, "--episodes", min=1, help="Training episodes."),
         k: int = typer.Option(10, "--k", min=1, help="UAVs per training instance."),
         seed: int = typer.Option(0, "--seed", help="Seed of instances, init and exploration."),
         out: Path = typer.Option(Path("dqn_k10.pt"), "--out", help="Weights file to write."),
         max_train_s: float = typer.Option(
-            240.0, "--max-train-s", min=1.0, help="Wall-clock cap on training."
+            240.0, "--max-train-s", min=1.0, help="CPU-time cap on training."
         ),
         validation: int = typer.Option(200, "--validation", min=0, help="Check vs exact."),
     ) -> None:

@@ -197,8 +197,17 @@ def _reaper_loop(interval_s: float) -> None:
             log.exception("reaper sweep failed")
 
 
+def _warm_up() -> None:
+    try:
+        backends(get_settings())
+    except Exception:  # the first task will report it properly
+        log.exception("warm-up of the embedder / Milvus store failed")
+
+
 @worker_ready.connect
 def _start_reaper(**_: Any) -> None:
+    """Warm the model up (a re-queued job should not wait for imports) and start the reaper."""
+    threading.Thread(target=_warm_up, name="laqa-warmup", daemon=True).start()
     if os.environ.get("LAQA_WORKER_REAPER", "1") == "0":
         return
     interval = max(0.5, get_settings().job_heartbeat_s)

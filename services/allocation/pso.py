@@ -28,7 +28,7 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from services.allocation.feasibility import repair, single_feasible
+from services.allocation.feasibility import min_power, repair, single_feasible
 from services.allocation.problem import Decision, FloatArray, Instance, make_decision
 from services.allocation.solvers import Options, register
 
@@ -186,30 +186,64 @@ def relaxed_pso(
 def round_relaxed(instance: Instance, x: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Binary feasible set from relaxed x: keep x ≥ 0.5, drop lowest x first, refill greedily.
 
-    The refill walks the remaining UAVs by x then weight (descending). Returns (mask, power_w).
+    The refill walks the remaining positive-weight UAVs by x then weight (descending).
+    Returns (mask, power_w).
     """
     w = instance.weights
     order = np.lexsort((-w, -x))  # primary key −x, ties by −w
     add_order = np.lexsort((-w, -np.round(x, 3)))
+    add_order = add_order[w[add_order] > 0]  # a zero-weight upload only costs power
     return repair(instance, x >= 0.5, order, add_order)
 
 
-def pso(instance: Instance, **options: Any) -> Decision:
+def swap_polish(
+    instance: Instance, mask: FloatArray, power_w: FloatArray, *, max_trials: int = 500
+) -> tuple[FloatArray, FloatArray, int]:
+    """One pass of 1-for-1 swaps that raise Σw, each checked exactly; returns swaps made.
+
+    Rounding a stationary point can leave a heavier UAV out in favour of a lighter one; for
+    each left-out UAV (heaviest first) try replacing the lightest selected UAVs lighter than
+    it. Bounded by `max_trials` exact tests so large K stays fast.
+    """
+    w = instance.weights
+    hopeful = single_feasible(instance)
+    mask = mask.copy()
+    swaps = trials = 0
+    for u in np.argsort(-w):
+        if mask[u] or w[u] <= 0 or not hopeful[u] or trials >= max_trials:
+            continue
+        members = np.flatnonzero(mask)
+        for s_ in members[np.argsort(w[members])]:
+            if w[s_] >= w[u] or trials >= max_trials:
+                break
+            trials += 1
+            mask[s_], mask[u] = False, True
+            p = min_power(instance, mask)
+            if p is not None:
+                power_w, swaps = p, swaps + 1
+                break
+            mask[s_], mask[u] = True, False
+    return mask, power_w, swaps
+
+
+def pso(instance: Instance, *, polish: bool = True, **options: Any) -> Decision:
     """PSO decision: relaxed iterations, exact-checked rounding, minimal powers of the set."""
     x, p_relaxed_w, diag = relaxed_pso(instance, **options)
     mask, power_w = round_relaxed(instance, x)
+    if polish:
+        mask, power_w, diag["swaps"] = swap_polish(instance, mask, power_w)
     diag["zero_one_residual"] = float(np.sum(x * (1 - x)))
     diag["relaxed_power_w"] = p_relaxed_w.tolist()
     diag["rounded_changed"] = int(np.sum(mask != (x >= 0.5)))
     return make_decision(instance, mask, power_w, x=x, diagnostics=diag)
 
 
-_PSO_OPTIONS = {"beta", "max_iter", "tol", "x0", "drop_below"}
+_PSO_OPTIONS = {"beta", "max_iter", "tol", "x0", "drop_below", "polish"}
 
 
 @register("pso")
 def solve_pso(instance: Instance, options: Options) -> Decision:
-    """Registry entry; options: beta (> 0), max_iter, tol, x0, drop_below."""
+    """Registry entry; options: beta (> 0), max_iter, tol, x0, drop_below, polish."""
     from services.errors import InvalidInput
 
     opts = {k: v for k, v in options.items() if k in _PSO_OPTIONS}

@@ -85,15 +85,19 @@ def normalise(point: Point, a: Point, r: Point) -> tuple[float, float]:
     """(Ψ̄, R̄) of a point; a zero-width range maps to 1 (both endpoints coincide)."""
     dpsi = a.psi - r.psi
     drate = r.rate_bps - a.rate_bps
-    psi_bar = (point.psi - r.psi) / dpsi if abs(dpsi) > 1e-15 else 1.0
-    rate_bar = (point.rate_bps - a.rate_bps) / drate if abs(drate) > 1e-9 else 1.0
+    psi_bar = (point.psi - r.psi) / dpsi if abs(dpsi) > 1e-12 * max(abs(a.psi), 1.0) else 1.0
+    # rates come from an iterative solver: a range within its tolerance counts as zero width
+    if abs(drate) > 1e-6 * max(abs(r.rate_bps), 1.0):
+        rate_bar = (point.rate_bps - a.rate_bps) / drate
+    else:
+        rate_bar = 1.0
     return psi_bar, rate_bar
 
 
 def best_for_mu(points: list[Point], a: Point, r: Point, mu: float) -> tuple[Point, float]:
     """The point maximising μΨ̄ + (1 − μ)R̄; ties go to the larger Ψ, then the larger R."""
     scores = [mu * pb + (1 - mu) * rb for pb, rb in (normalise(p, a, r) for p in points)]
-    keys = [(round(s, 12), p.psi, p.rate_bps) for s, p in zip(scores, points, strict=True)]
+    keys = [(round(s, 9), p.psi, p.rate_bps) for s, p in zip(scores, points, strict=True)]
     i = max(range(len(points)), key=keys.__getitem__)
     return points[i], float(scores[i])
 

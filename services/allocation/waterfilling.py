@@ -8,8 +8,9 @@ budgets, and its optimum is
     p_k^sat = σ²/H_k (2^λ_k − 1).
 
 Each p_k(ν) is piecewise linear in ν with two breakpoints, so Σ_k p_k(ν) is piecewise linear
-and non-decreasing: sorting the 2K breakpoints and accumulating slopes and intercepts gives the
-exact ν with Σ p = P_sum in O(K log K), no bisection tolerance.
+and non-decreasing: sorting the 2K breakpoints, binary-searching them for the segment where the
+sum crosses P_sum and solving that linear piece gives the exact ν in O(K log K), with no
+bisection tolerance.
 """
 
 from __future__ import annotations
@@ -62,21 +63,30 @@ def capped_water_filling(
         power_w[live] = cap[live]
         return power_w, float("inf")
     s = a[live] / lam[live]  # slope a_k c_k
-    lo = inv_snr[live] / s  # ν where p_k starts rising
-    hi = (cap[live] + inv_snr[live]) / s  # ν where p_k hits its cap
-    nu_pts = np.concatenate([lo, hi])
-    d_slope = np.concatenate([s, -s])
-    d_icpt = np.concatenate([-inv_snr[live], inv_snr[live] + cap[live]])
-    order = np.argsort(nu_pts, kind="stable")
-    nu_pts, d_slope, d_icpt = nu_pts[order], d_slope[order], d_icpt[order]
-    slope = np.cumsum(d_slope)
-    icpt = np.cumsum(d_icpt)
-    total_at = slope * nu_pts + icpt  # Σ p just after each breakpoint (continuous)
-    i = int(np.searchsorted(total_at, p_sum_w, side="left"))
-    # segment between nu_pts[i-1] and nu_pts[i] has slope[i-1], icpt[i-1]
-    i = max(i, 1)
-    nu = (p_sum_w - icpt[i - 1]) / slope[i - 1] if slope[i - 1] > 0 else nu_pts[i - 1]
-    power_w[live] = np.clip(nu * s - inv_snr[live], 0.0, cap[live])
+    off = inv_snr[live]
+    cap_l = cap[live]
+
+    def total(nu: float) -> float:
+        return float(np.clip(nu * s - off, 0.0, cap_l).sum())
+
+    # S(ν) = Σ p_k(ν) is linear between consecutive breakpoints (ν where some p_k starts
+    # rising or hits its cap): binary-search the sorted breakpoints for the segment that
+    # crosses P_sum, then solve the linear piece exactly. np.sort (no argsort, no gathers)
+    # plus ~log2(2K) vectorised evaluations.
+    pts = np.sort(np.concatenate([off / s, (cap_l + off) / s]))
+    lo, hi = 0, pts.size - 1  # S(pts[0]) = 0 < P_sum ≤ S(pts[-1]) = Σ caps
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if total(pts[mid]) < p_sum_w:
+            lo = mid
+        else:
+            hi = mid
+    s_lo, s_hi = total(pts[lo]), total(pts[hi])
+    if s_hi > s_lo:
+        nu = pts[lo] + (p_sum_w - s_lo) * (pts[hi] - pts[lo]) / (s_hi - s_lo)
+    else:
+        nu = pts[hi]
+    power_w[live] = np.clip(nu * s - off, 0.0, cap_l)
     return power_w, float(nu)
 
 
@@ -136,7 +146,7 @@ def waterfilling(instance: Instance) -> Decision:
         diag["repaired"] = False
         return make_decision(instance, saturated, p_sel, x=x, diagnostics=diag)
     order = np.lexsort((-w, -snr_x))
-    mask, power_w = repair(instance, saturated, order)
+    mask, power_w = repair(instance, saturated, order, order[w[order] > 0])
     diag["repaired"] = True
     return make_decision(instance, mask, power_w, x=x, diagnostics=diag)
 

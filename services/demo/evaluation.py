@@ -121,19 +121,28 @@ def qa_accuracy(
     return acc, {t: float(np.mean(v)) for t, v in by_type.items()}, verdicts
 
 
-def similarity_to_memory(
-    captions: Mapping[str, Sequence[str]],
-    best_score: Callable[[str], float],
+def semcom_similarity(
+    encode: Callable[[Sequence[str]], np.ndarray],
+    candidate_captions: Mapping[str, Sequence[str]],
+    memory_captions: Sequence[str],
 ) -> dict[str, float]:
-    """SemCom's input: mean best cosine similarity of each UAV's sample captions to M0.
+    """SemCom's input (§V-E): mean best cosine similarity of each UAV's sample captions
+    (25 evenly spaced frames) to the captions of M0; SemCom uploads the least similar first.
 
-    ``best_score(caption)`` returns the top-1 similarity of that caption in M0 (0 if M0 is
-    empty). SemCom uploads the least similar memories first.
+    ``encode`` returns unit-norm embeddings, shape (n, dim). An empty M0 gives 0 for all.
     """
+    mem = [c for c in memory_captions if c]
+    if not mem:
+        return dict.fromkeys(candidate_captions, 0.0)
+    m = encode(mem)
     out: dict[str, float] = {}
-    for uav_id, caps in captions.items():
-        vals = [best_score(c) for c in caps if c]
-        out[uav_id] = float(np.mean(vals)) if vals else 0.0
+    for uav_id, caps in candidate_captions.items():
+        caps = [c for c in caps if c]
+        if not caps:
+            out[uav_id] = 0.0
+            continue
+        sims = encode(caps) @ m.T  # (n_caps, n_mem)
+        out[uav_id] = float(np.mean(sims.max(axis=1)))
     return out
 
 

@@ -103,8 +103,9 @@ class LocalStack:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         s = self.settings
         s.data_dir.mkdir(parents=True, exist_ok=True)
-        self.milvus = MilvusLiteServer(data_dir=s.milvus_data_dir, port=s.milvus_port)
-        self.milvus.start(log_path=self.log_dir / "milvus.log")
+        if s.embedded_milvus:  # else: a Milvus that runs already (tests share one)
+            self.milvus = MilvusLiteServer(data_dir=s.milvus_data_dir, port=s.milvus_port)
+            self.milvus.start(log_path=self.log_dir / "milvus.log")
         upgrade(s.database_url)
         env = stack_env(s)
         api_cmd = [sys.executable, "-m", "uvicorn", "api.main:app", "--host", s.host]

@@ -295,12 +295,10 @@ def _baselines(
     m0: list[str],
 ) -> list[MethodResult]:
     """Every method through ``/allocate`` on the round's exam scores and channel."""
-    from sqlalchemy import select  # noqa: F401  (kept import-light: only HTTP below)
-
     ids = [u["uav_id"] for u in rnd["uavs"]]
     scores = {u["uav_id"]: float(u["score"] or 0.0) for u in rnd["uavs"]}
     qoms = {u["uav_id"]: float(u["qom"] or 0.0) for u in rnd["uavs"]}
-    sim = _semcom_similarity(api, fleet, ids, memory_version=round_id - 1)
+    sim = _semcom_similarity(fleet, ids, m0)
     body = _round_allocation_body(rnd, fleet, sim)
     out: list[MethodResult] = []
     for name, solver in METHODS:
@@ -310,20 +308,20 @@ def _baselines(
 
 
 def _semcom_similarity(
-    api: ServiceClient, fleet: ScenarioFleet, ids: list[str], *, memory_version: int, n: int = 25
+    fleet: ScenarioFleet, ids: list[str], m0: list[str], *, n: int = 25, m0_per_uav: int = 200
 ) -> dict[str, float]:
-    """SemCom's similarity: 25 evenly spaced captions per UAV against M0 (``GET /memories``)."""
-    from services.demo.evaluation import similarity_to_memory
+    """SemCom's similarity: 25 evenly spaced captions per UAV against (a sample of) M0.
 
-    def best(caption: str) -> float:
-        hits = api.request(
-            "GET", "/memories", params={"q": caption, "k": 1, "max_round": memory_version}
-        )
-        rows = hits.get("hits", hits) if isinstance(hits, dict) else hits
-        return float(rows[0]["score"]) if rows else 0.0
+    Computed in this process with the same embedding model as the memory: it is an input of
+    the SemCom baseline, not part of the service path being demonstrated.
+    """
+    from services.demo.evaluation import semcom_similarity
+    from services.embedding import Embedder
 
+    embedder = Embedder()
     caps = {u: [f.caption for f in evenly_spaced(fleet.frames(u), n)] for u in ids}
-    return similarity_to_memory(caps, best)
+    mem = [f.caption for u in m0 for f in evenly_spaced(fleet.frames(u), m0_per_uav)]
+    return semcom_similarity(embedder.encode, caps, mem)
 
 
 def _round_allocation_body(

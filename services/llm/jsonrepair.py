@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterator
 from typing import Any
 
 _FENCE = re.compile(r"```[A-Za-z0-9_-]*\s*\n?(.*?)```", re.DOTALL)
+MAX_SCAN_CHARS = 50_000
 _TRAILING_COMMA = re.compile(r",(\s*[}\]])")
 
 
@@ -19,32 +21,46 @@ class JSONRepairError(ValueError):
     """No JSON object could be recovered; the message says why."""
 
 
+def _balanced_from(text: str, start: int) -> str | None:
+    """The ``{...}`` starting at ``start`` if its braces balance outside string literals."""
+    depth = 0
+    in_str = False
+    escape = False
+    for i in range(start, len(text)):
+        ch = text[i]
+        if in_str:
+            if escape:
+                escape = False
+            elif ch == "\\":
+                escape = True
+            elif ch == '"':
+                in_str = False
+        elif ch == '"':
+            in_str = True
+        elif ch == "{":
+            depth += 1
+        elif ch == "}":
+            depth -= 1
+            if depth == 0:
+                return text[start : i + 1]
+    return None
+
+
+def balanced_objects(text: str) -> Iterator[str]:
+    """Every balanced ``{...}`` candidate, leftmost first, skipping ones nested in a previous."""
+    pos = text.find("{")
+    while pos != -1:
+        obj = _balanced_from(text, pos)
+        if obj is not None:
+            yield obj
+            pos = text.find("{", pos + len(obj))
+        else:
+            pos = text.find("{", pos + 1)
+
+
 def first_balanced_object(text: str) -> str | None:
     """The first ``{...}`` substring whose braces balance outside string literals."""
-    start = text.find("{")
-    while start != -1:
-        depth = 0
-        in_str = False
-        escape = False
-        for i in range(start, len(text)):
-            ch = text[i]
-            if in_str:
-                if escape:
-                    escape = False
-                elif ch == "\\":
-                    escape = True
-                elif ch == '"':
-                    in_str = False
-            elif ch == '"':
-                in_str = True
-            elif ch == "{":
-                depth += 1
-            elif ch == "}":
-                depth -= 1
-                if depth == 0:
-                    return text[start : i + 1]
-        start = text.find("{", start + 1)  # unbalanced from here: try a later brace
-    return None
+    return next(balanced_objects(text), None)
 
 
 def _loads_object(candidate: str) -> dict[str, Any] | None:
@@ -68,9 +84,7 @@ def extract_json_object(text: str) -> dict[str, Any]:
     candidates = [text.strip()]
     candidates += [m.group(1).strip() for m in _FENCE.finditer(text)]
     for c in list(candidates):
-        obj = first_balanced_object(c)
-        if obj is not None:
-            candidates.append(obj)
+        candidates.extend(balanced_objects(c[:MAX_SCAN_CHARS]))
     for c in candidates:
         value = _loads_object(c)
         if value is not None:

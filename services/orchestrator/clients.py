@@ -68,6 +68,7 @@ class ServiceClient:
     max_backoff_s: float = 5.0
     headers: dict[str, str] = field(default_factory=dict)
     sleep: Callable[[float], None] = time.sleep
+    retry_statuses: frozenset[int] = RETRY_STATUSES
     _client: httpx.Client | None = field(default=None, repr=False)
     attempts_made: int = 0
 
@@ -126,7 +127,7 @@ class ServiceClient:
             else:
                 if resp.status_code < 400:
                     return resp.json() if resp.content else None
-                if resp.status_code not in RETRY_STATUSES:
+                if resp.status_code not in self.retry_statuses:
                     raise _remote_error(self.service, resp)
                 last = f"HTTP {resp.status_code}: {resp.text[:200]}"
             if attempt < self.retries:
@@ -138,7 +139,14 @@ class ServiceClient:
         )
 
 
+@dataclass
 class IngestionClient(ServiceClient):
+    """Ingestion is idempotent by ``(uav_id, index)``: a 409 means a duplicate of this very
+    request (e.g. the first try of a timed-out batch) is still being written, so resend."""
+
+    retry_statuses: frozenset[int] = RETRY_STATUSES | {409}
+    batch_timeout_s: float = 180.0
+
     def register_uav(self, uav_id: str, *, platform: str, camera_profile: dict[str, Any]) -> Any:
         body = {"id": uav_id, "platform": platform, "camera_profile": camera_profile}
         return self.request("POST", "/uavs", json=body)
@@ -147,13 +155,16 @@ class IngestionClient(ServiceClient):
         self, uav_id: str, frames: list[dict[str, Any]], *, round_id: int
     ) -> list[dict[str, Any]]:
         body = {"round_id": round_id, "frames": frames}
-        return self.request("POST", f"/uavs/{uav_id}/frames/batch", json=body)["frames"]
+        path = f"/uavs/{uav_id}/frames/batch"
+        t = max(self.timeout_s, self.batch_timeout_s)
+        return self.request("POST", path, json=body, timeout_s=t)["frames"]
 
     def post_pilots(
         self, uav_id: str, frames: list[dict[str, Any]], *, round_id: int
     ) -> list[dict[str, Any]]:
         body = {"round_id": round_id, "frames": frames}
-        out = self.request("POST", f"/uavs/{uav_id}/pilots", json=body)
+        t = max(self.timeout_s, self.batch_timeout_s)
+        out = self.request("POST", f"/uavs/{uav_id}/pilots", json=body, timeout_s=t)
         return out.get("frames", out) if isinstance(out, dict) else out
 
 

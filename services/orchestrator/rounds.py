@@ -298,8 +298,12 @@ def drive(
                     return "failed"
                 time.sleep(min(2.0 * transient, 10.0))
                 continue
-            except Conflict:
-                continue  # someone advanced it: re-read
+            except Conflict as exc:  # someone advanced it, or a service refused: re-read
+                transient += 1
+                if transient > max_transient_failures:
+                    fail(engine, round_id, f"{state}: {exc.message}")
+                    return "failed"
+                continue
             except AppError as exc:
                 fail(engine, round_id, f"{state}: {exc.message}")
                 return "failed"

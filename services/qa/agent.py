@@ -21,12 +21,15 @@ from typing import Any, Literal, Protocol
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
 from services.errors import AppError, BackendUnavailable
+from services.memory.schemas import MemoryFilter
 from services.qa.lexicon import Lexicon, default_lexicon
 from services.qa.parser import ParsedQuestion, parse_question
 from services.qa.reader import Evidence, ReaderAnswer, mentioning, read
 
 Backend = Literal["extractive", "openai", "transformers"]
 POSITION_ROUND_RADIUS_M = 60.0
+CORROBORATION_WINDOW_S = 2.0
+MAX_CORROBORATION_CALLS = 6
 MAX_EVIDENCE = 50
 
 
@@ -39,7 +42,9 @@ class Retriever(Protocol):
         self, xyz: Sequence[float], *, k: int, radius_m: float | None = None
     ) -> list[Any]: ...
 
-    def search_time(self, t0: float, t1: float, *, k: int) -> list[Any]: ...
+    def search_time(
+        self, t0: float, t1: float, *, k: int, filters: MemoryFilter | None = None
+    ) -> list[Any]: ...
 
 
 class JsonLLM(Protocol):
@@ -150,6 +155,7 @@ def answer_question(
     timeout_s: float = 30.0,
     max_attempts: int = 2,
     lexicon: Lexicon | None = None,
+    corroborate: bool = True,
 ) -> AgentResult:
     """Answer one question from the memory behind ``retriever``.
 
@@ -164,7 +170,7 @@ def answer_question(
     lex = lexicon or default_lexicon()
     parsed = parse_question(question, lexicon=lex)
     if backend == "extractive":
-        result = _extractive(retriever, parsed, top_k, max_rounds, deadline, lex)
+        result = _extractive(retriever, parsed, top_k, max_rounds, deadline, lex, corroborate)
     else:
         if llm is None:
             raise BackendUnavailable(
@@ -222,6 +228,7 @@ def _extractive(
     max_rounds: int,
     deadline: float,
     lex: Lexicon,
+    corroborate: bool = True,
 ) -> AgentResult:
     pool = _Pool()
     trace: list[dict[str, Any]] = [{"step": "parse", **parsed.as_dict()}]
@@ -267,11 +274,71 @@ def _extractive(
         trace[-1]["new"] = pool.add(hits)
         if not hits:  # an empty memory (or filter) will not fill up on a rephrase
             break
-    ans = read(parsed, pool.all(), lexicon=lex)
+    rejected = _corroborate(retriever, parsed, pool, trace, deadline, lex) if corroborate else set()
+    usable = [ev for ev in pool.all() if ev.memory_id not in rejected]
+    ans = read(parsed, usable, lexicon=lex)
     trace.append(
         {"step": "answer", "type": ans.type, "match": ans.match, "supporting": ans.supporting_ids}
     )
     return _from_reader(ans, pool, rounds, trace)
+
+
+def _corroborate(
+    retriever: Retriever,
+    parsed: ParsedQuestion,
+    pool: _Pool,
+    trace: list[dict[str, Any]],
+    deadline: float,
+    lex: Lexicon,
+) -> set[int]:
+    """Ids of sightings that the same UAV's neighbouring frames contradict.
+
+    A real object stays in a camera's view for several consecutive frames; a caption error
+    (hallucination, wrong colour) is a lone frame. A sighting counts when another frame of the
+    same UAV within ``CORROBORATION_WINDOW_S`` also mentions the target, or when that UAV has
+    no frame that close (sparse captures cannot contradict it). Checked per UAV with one time
+    query (the ReMEmbR time tool), at most ``MAX_CORROBORATION_CALLS`` of them.
+    """
+    found, _ = mentioning(parsed, pool.all(), lexicon=lex)
+    if not found:
+        return set()
+    by_uav: dict[str, list[Evidence]] = {}
+    for ev in found:
+        by_uav.setdefault(ev.uav_id, []).append(ev)
+    rejected: set[int] = set()
+    calls = 0
+    w = CORROBORATION_WINDOW_S
+    for uav, sightings in sorted(by_uav.items(), key=lambda kv: -len(kv[1])):
+        for ev in sightings:
+            if any(o.memory_id != ev.memory_id and abs(o.time - ev.time) <= w for o in sightings):
+                continue  # two nearby sightings in the pool corroborate each other
+            if calls >= MAX_CORROBORATION_CALLS or time.monotonic() > deadline:
+                continue  # unchecked: kept
+            calls += 1
+            flt = MemoryFilter(uav_ids=[uav])
+            hits = _timed_tool(
+                trace,
+                0,
+                "search_time",
+                {"t0": ev.time - w, "t1": ev.time + w, "k": 3, "uav_ids": [uav]},
+                lambda ev=ev, flt=flt: retriever.search_time(
+                    ev.time - w, ev.time + w, k=3, filters=flt
+                ),
+            )
+            trace[-1]["step"] = "corroborate"
+            neighbours = [
+                evidence_from_hit(h)
+                for h in hits
+                if int(getattr(h, "id", -1)) != ev.memory_id
+            ]
+            if not neighbours:
+                continue
+            confirmed, _ = mentioning(parsed, neighbours, lexicon=lex)
+            if not confirmed:
+                rejected.add(ev.memory_id)
+    if rejected:
+        trace.append({"step": "uncorroborated", "ignored": sorted(rejected)})
+    return rejected
 
 
 # --- language-model backends ------------------------------------------------------------------

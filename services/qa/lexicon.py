@@ -25,6 +25,7 @@ _COLOUR_CANON = {"gray": "grey"}
 _SHADES = frozenset({"dark", "light"})
 
 _NEGATORS = frozenset({"no", "without", "not", "never", "nor", "none"})
+_LIST_JOINERS = frozenset({"or", "and", "nor"})
 _STOPWORDS = frozenset(
     {
         "a", "an", "the", "some", "any", "one", "two", "three", "four", "several", "many", "is",
@@ -236,9 +237,14 @@ class Lexicon:
                 i += 1
                 continue
             ent, n = found
-            prev_end = out[-1].end if out else 0
+            prev = out[-1] if out else None
+            prev_end = prev.end if prev else 0
             colour, attrs = _modifiers(toks, i, prev_end)
-            out.append(Mention(ent, colour, i, i + n, _negated(toks, i, prev_end), attrs))
+            negated = _negated(toks, i, prev_end)
+            # "no vehicles or people": a negation carries over a coordinated list
+            if prev is not None and prev.negated and i - prev_end <= 2:
+                negated = negated or all(t in _LIST_JOINERS for t in toks[prev_end:i])
+            out.append(Mention(ent, colour, i, i + n, negated, attrs))
             i += n
         return out
 
@@ -343,10 +349,10 @@ def matches(target: Entity, colour: str | None, mention: Mention) -> str | None:
     ment = mention.entity
     if target.label not in ment.kinds:
         # "a blue vehicle" in a caption is a blue car to a question about one
+        # (only with a colour on both sides: "a vehicle" alone says nothing about a car)
         if ment.label == ment.category and target.category == ment.label:
             if colour is not None and mention.colour == colour:
                 return "strong"
-            return "weak" if mention.colour is None or colour is None else None
         return None
     if colour is None or mention.colour == colour:
         return "strong"

@@ -206,8 +206,11 @@ def read(
             supporting_ids=ids,
             match=grade,
         )
-    # when: the best-scored mentioning frame's time; every sighting time goes with it
-    best = max(frames, key=lambda ev: ev.score)
+    # when: the first sighting ("when did it appear"), or the last one when asked for it
+    low = parsed.question.lower()
+    latest = any(w in low for w in ("last", "latest", "most recent", "recently", "lately"))
+    ordered = sorted(frames, key=lambda ev: (ev.time, -ev.score))
+    best = ordered[-1] if latest else ordered[0]
     times = sorted({round(ev.time, 3) for ev in frames})
     return ReaderAnswer(
         "when",

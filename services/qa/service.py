@@ -57,8 +57,10 @@ class _EmptyTolerantRetriever:
     def search_position(self, xyz: Any, *, k: int, radius_m: float | None = None) -> list[Any]:
         return self._safe(self.inner.search_position, xyz, k=k, radius_m=radius_m)
 
-    def search_time(self, t0: float, t1: float, *, k: int) -> list[Any]:
-        return self._safe(self.inner.search_time, t0, t1, k=k)
+    def search_time(
+        self, t0: float, t1: float, *, k: int, filters: MemoryFilter | None = None
+    ) -> list[Any]:
+        return self._safe(self.inner.search_time, t0, t1, k=k, filters=filters)
 
 
 def memory_filter(request: AskRequest) -> MemoryFilter | None:

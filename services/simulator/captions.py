@@ -97,7 +97,12 @@ _SEEN = (
 )
 
 _WHERE_ROAD = {
-    "highway": ("on the highway", "in a highway lane", "on the motorway shoulder", "on the highway"),
+    "highway": (
+        "on the highway",
+        "in a highway lane",
+        "on the motorway shoulder",
+        "on the highway",
+    ),
     "street": ("on the street", "by the roadside", "near the kerb", "on the road"),
     "path": ("on the footpath", "beside the walkway", "on the paved path"),
 }
@@ -139,11 +144,15 @@ def _scene_phrase(rng: np.random.Generator, ctx: SceneContext) -> str:
         )
     elif ctx.road == "street":
         if ctx.intersection:
-            parts.append(("a road intersection", "a crossroads", "a junction")[int(rng.integers(3))])
+            parts.append(
+                ("a road intersection", "a crossroads", "a junction")[int(rng.integers(3))]
+            )
         else:
-            parts.append(("a town street", "a two-lane road", "a quiet road", "a street")[
-                int(rng.integers(4))
-            ])
+            parts.append(
+                ("a town street", "a two-lane road", "a quiet road", "a street")[
+                    int(rng.integers(4))
+                ]
+            )
     elif ctx.road == "path":
         parts.append(("a footpath", "a paved walkway", "a campus path")[int(rng.integers(3))])
     if ctx.n_buildings:
@@ -157,7 +166,9 @@ def _scene_phrase(rng: np.random.Generator, ctx: SceneContext) -> str:
             kind = ("low houses", "small buildings", "low-rise buildings", "rooftops")[
                 int(rng.integers(4))
             ]
-        qty = "a few " if ctx.n_buildings <= 3 else ("several " if ctx.n_buildings <= 6 else "many ")
+        qty = (
+            "a few " if ctx.n_buildings <= 3 else ("several " if ctx.n_buildings <= 6 else "many ")
+        )
         parts.append(qty + kind)
     if ctx.open_area:
         parts.append(_article(ctx.open_area))

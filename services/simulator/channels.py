@@ -34,27 +34,21 @@ def path_gain(
     return g * np.where(np.asarray(blocked, dtype=bool), db_to_linear(-blockage_loss_db), 1.0)
 
 
-def rayleigh_vectors(
-    rng: np.random.Generator, gain: np.ndarray, n_antennas: int
-) -> np.ndarray:
+def rayleigh_vectors(rng: np.random.Generator, gain: np.ndarray, n_antennas: int) -> np.ndarray:
     """Complex channel vectors, shape ``gain.shape + (n_antennas,)``, ``E|h|^2 = gain``."""
     shape = (*np.shape(gain), n_antennas)
     cn = (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)) / np.sqrt(2.0)
     return np.sqrt(np.asarray(gain))[..., None] * cn
 
 
-def link_blocked(
-    uav_xyz: np.ndarray, server_xyz: np.ndarray, boxes: np.ndarray
-) -> np.ndarray:
+def link_blocked(uav_xyz: np.ndarray, server_xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """Whether the straight UAV→server segment crosses a building; ``uav_xyz`` (..., 3)."""
     flat = np.asarray(uav_xyz, dtype=float).reshape(-1, 3)
     srv = np.broadcast_to(np.asarray(server_xyz, dtype=float), flat.shape)
     return segments_hit_boxes(flat, srv, boxes).reshape(np.shape(uav_xyz)[:-1])
 
 
-def effective_gains_at(
-    h: np.ndarray, *, receiver: str = "mrc", noise_power_w: float
-) -> np.ndarray:
+def effective_gains_at(h: np.ndarray, *, receiver: str = "mrc", noise_power_w: float) -> np.ndarray:
     """Effective (K, K) gains of a scenario's channel vectors ``h`` (K, N) for MRC / IRC.
 
     A thin call into ``services.allocation.channel`` (the one place that math lives), so

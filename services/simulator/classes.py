@@ -212,7 +212,7 @@ ABNORMAL_LABELS: tuple[str, ...] = (
     "blue car",
     "white car",
 )
-"""Labels used for the §V-B abnormal objects/events (the paper's QA example names the first four)."""
+"""Labels for the §V-B abnormal objects/events (the paper's QA example names the first four)."""
 
 NORMAL_TRAFFIC_LABELS: tuple[str, ...] = ("black car",)
 """Background traffic every UAV sees in the ``gae5`` construction (shared, hence low value)."""

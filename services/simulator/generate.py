@@ -22,6 +22,7 @@ from services.simulator.classes import (
     ABNORMAL_LABELS,
     ABSENT_LABELS,
     CAMPUS_LABELS,
+    COLOUR_CONFUSIONS,
     RESCUE_LABELS,
     TOWN04_LABELS,
     get_class,
@@ -42,6 +43,7 @@ from services.simulator.scenario import (
     CameraProfile,
     Channels,
     CommParams,
+    Detection,
     Frame,
     Manifest,
     Observation,
@@ -110,8 +112,9 @@ def _spread_edges(
     chosen: list[int] = [int(rng.integers(len(edges)))]
     while len(chosen) < k:
         cand = rng.choice(len(edges), size=min(24, len(edges)), replace=False)
-        d = np.min(np.hypot(*(mids[cand][:, None, :] - mids[chosen][None]).transpose(2, 0, 1)),
-                   axis=1)
+        d = np.min(
+            np.hypot(*(mids[cand][:, None, :] - mids[chosen][None]).transpose(2, 0, 1)), axis=1
+        )
         chosen.append(int(cand[int(np.argmax(d))]))
     return [edges[i] for i in chosen]
 
@@ -124,8 +127,15 @@ def _town04_fleet(
     out = []
     for i, edge in enumerate(_spread_edges(rng, graph, k)):
         speed = float(rng.uniform(10.0, 14.0))
-        m = FleetMember(_uav_id(i), "multirotor", TOWN04_CAMERA, float(rng.uniform(38.0, 42.0)),
-                        n_frames, fps, speed)
+        m = FleetMember(
+            _uav_id(i),
+            "multirotor",
+            TOWN04_CAMERA,
+            float(rng.uniform(38.0, 42.0)),
+            n_frames,
+            fps,
+            speed,
+        )
         m.route = road_route(rng, graph, speed * duration, spawn_edge=edge)
         out.append(m)
     return out
@@ -140,7 +150,9 @@ def _town05_fleet(
 ) -> list[FleetMember]:
     n_fw = int(round(0.4 * k))
     n_urban = min(3, max(k - 1, 0)) if k >= 2 else 0
-    urban_idx = set(int(i) for i in rng.choice(k, size=n_urban, replace=False)) if n_urban else set()
+    urban_idx = (
+        set(int(i) for i in rng.choice(k, size=n_urban, replace=False)) if n_urban else set()
+    )
     xy = graph.xy()
     core_nodes = np.max(np.abs(xy), axis=1) <= worlds.TOWN05_CORE_M + 1
     sub_nodes = np.max(np.abs(xy), axis=1) >= worlds.TOWN05_CORE_M + 60
@@ -153,8 +165,16 @@ def _town05_fleet(
             fps, n = 10.0, frames_fw
             duration = (n - 1) / fps if n > 1 else 1.0
             speed = float(rng.uniform(18.0, 22.0))
-            m = FleetMember(_uav_id(i), "fixed_wing", FW_CAMERA, 100.0 + float(rng.uniform(-5, 5)),
-                            n, fps, speed, "urban" if urban else "suburban")
+            m = FleetMember(
+                _uav_id(i),
+                "fixed_wing",
+                FW_CAMERA,
+                100.0 + float(rng.uniform(-5, 5)),
+                n,
+                fps,
+                speed,
+                "urban" if urban else "suburban",
+            )
             if urban:
                 center = rng.uniform(-60.0, 60.0, 2)
                 radius = float(rng.uniform(110.0, 140.0))
@@ -169,8 +189,16 @@ def _town05_fleet(
             speed = float(rng.uniform(4.5, 5.5))
             cam = MR_CAMERA_URBAN if urban else MR_CAMERA_SUBURB
             alt = 90.0 if urban else 45.0
-            m = FleetMember(_uav_id(i), "multirotor", cam, alt + float(rng.uniform(-3, 3)), n, fps,
-                            speed, "urban" if urban else "suburban")
+            m = FleetMember(
+                _uav_id(i),
+                "multirotor",
+                cam,
+                alt + float(rng.uniform(-3, 3)),
+                n,
+                fps,
+                speed,
+                "urban" if urban else "suburban",
+            )
             allowed = core_nodes if urban else sub_nodes
             edge = core_edges[i] if urban else sub_edges[i]
             m.route = road_route(rng, graph, speed * duration, spawn_edge=edge, allowed=allowed)
@@ -178,22 +206,53 @@ def _town05_fleet(
     return out
 
 
+CAMPUS_CIRCUITS = (
+    ((-150.0, -75.0), (0.0, 75.0)),
+    ((-75.0, -150.0), (75.0, 0.0)),
+    ((0.0, -75.0), (150.0, 75.0)),
+)
+"""Rectangular path circuits of the three campus UAVs; neighbours share part of their scene."""
+
+CAMPUS_LANDMARKS = {"statue": (12.0, 37.0), "basketball court": (40.0, -12.0)}
+"""Fixed landmarks: the statue by the plaza path, the court in the sports ground."""
+
+
+def _circuit(rng: np.random.Generator, lo: tuple, hi: tuple, length_m: float) -> np.ndarray:
+    (x0, y0), (x1, y1) = lo, hi
+    corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    start = int(rng.integers(4))
+    corners = corners[start:] + corners[:start]
+    if rng.random() < 0.5:
+        corners = [corners[0], *corners[:0:-1]]
+    lap = 2 * ((x1 - x0) + (y1 - y0))
+    laps = int(math.ceil(length_m / lap)) + 1
+    poly = np.array((corners * laps) + [corners[0]], dtype=float)
+    from services.simulator.flights import truncate_polyline
+
+    return truncate_polyline(poly, length_m)
+
+
 def _campus_fleet(
     rng: np.random.Generator, graph: worlds.RoadGraph, k: int, n_frames: int
 ) -> list[FleetMember]:
     fps = 10.0
     duration = (n_frames - 1) / fps if n_frames > 1 else 1.0
-    xy = graph.xy()
     out = []
-    centers = np.linspace(-75.0, 75.0, k) if k > 1 else np.array([0.0])
     for i in range(k):
-        allowed = np.abs(xy[:, 0] - centers[i]) <= 80.0
-        edge = _spread_edges(rng, graph, 1, allowed)[0]
-        speed = float(rng.uniform(2.5, 3.5))
-        m = FleetMember(_uav_id(i), "multirotor", CAMPUS_CAMERA, 25.0 + float(rng.uniform(-2, 2)),
-                        n_frames, fps, speed)
-        m.route = road_route(rng, graph, speed * duration, max_range_m=180.0, spawn_edge=edge,
-                             allowed=allowed)
+        speed = float(rng.uniform(2.7, 3.3))
+        m = FleetMember(
+            _uav_id(i),
+            "multirotor",
+            CAMPUS_CAMERA,
+            25.0 + float(rng.uniform(-2, 2)),
+            n_frames,
+            fps,
+            speed,
+        )
+        if i < len(CAMPUS_CIRCUITS):
+            m.route = _circuit(rng, *CAMPUS_CIRCUITS[i], speed * duration)
+        else:
+            m.route = road_route(rng, graph, speed * duration, max_range_m=180.0)
         out.append(m)
     return out
 
@@ -204,10 +263,17 @@ def _campus_fleet(
 
 
 def _fly(rng: np.random.Generator, m: FleetMember) -> Flight:
-    times, poses = frame_poses(rng, m.route, n_frames=m.n_frames, frame_rate_hz=m.frame_rate_hz,
-                               altitude_m=m.altitude_m, platform=m.platform)
-    hw, hl = footprint_half_extents_m(poses[:, 2], m.camera.fov_deg, m.camera.width,
-                                      m.camera.height)
+    times, poses = frame_poses(
+        rng,
+        m.route,
+        n_frames=m.n_frames,
+        frame_rate_hz=m.frame_rate_hz,
+        altitude_m=m.altitude_m,
+        platform=m.platform,
+    )
+    hw, hl = footprint_half_extents_m(
+        poses[:, 2], m.camera.fov_deg, m.camera.width, m.camera.height
+    )
     return Flight(m, times, poses, hw, hl)
 
 
@@ -239,7 +305,8 @@ def _road_point_near_route(
     j = int(np.argmin(np.hypot(*(snap - q).T)))
     direction = ab[j] / max(float(np.hypot(*ab[j])), 1e-9)
     cand = snap[j] + float(rng.uniform(-lateral_m, lateral_m)) * np.array(
-        [-direction[1], direction[0]])
+        [-direction[1], direction[0]]
+    )
     if np.hypot(*(cand - p)) <= 0.9 * reach / 0.7:
         return cand
     return p + float(rng.uniform(-lateral_m, lateral_m)) * np.array([1.0, 0.0])
@@ -265,22 +332,29 @@ def _free_point(
     return p
 
 
-def _object(i: int, label: str, xy: np.ndarray, rng: np.random.Generator, **kw: bool) -> SceneObject:
+def _object(
+    i: int, label: str, xy: np.ndarray, rng: np.random.Generator, **kw: bool
+) -> SceneObject:
     h = get_class(label).size_m[2]
-    return SceneObject(id=f"obj-{i + 1:02d}", label=label,
-                       position=[float(xy[0]), float(xy[1]), round(h / 2, 3)], seen_by=[],
-                       heading=float(rng.uniform(-math.pi, math.pi)), **kw)
+    return SceneObject(
+        id=f"obj-{i + 1:02d}",
+        label=label,
+        position=[float(xy[0]), float(xy[1]), round(h / 2, 3)],
+        seen_by=[],
+        heading=float(rng.uniform(-math.pi, math.pi)),
+        **kw,
+    )
 
 
 def _observe(flight: Flight, objects: list[SceneObject], boxes: np.ndarray) -> list[tuple]:
-    """(frame_index, object_index, visible, occluded) for every object in a frame's footprint."""
+    """(frame, object, visible, occluded, right_m, forward_m) per object in a frame's footprint."""
     if not objects:
         return []
     pos = np.array([o.position for o in objects])
     p = flight.poses
     hw = flight.half_w * (1 - pos[:, 2].mean() / np.maximum(p[:, 2], 1.0))
     hl = flight.half_l * (1 - pos[:, 2].mean() / np.maximum(p[:, 2], 1.0))
-    inside, _, _ = in_footprint(p[:, :2], p[:, 5], hw, hl, pos[:, :2])
+    inside, right, forward = in_footprint(p[:, :2], p[:, 5], hw, hl, pos[:, :2])
     fi, oi = np.nonzero(inside)
     if len(fi) == 0:
         return []
@@ -288,8 +362,34 @@ def _observe(flight: Flight, objects: list[SceneObject], boxes: np.ndarray) -> l
     tops = pos[oi].copy()
     tops[:, 2] = pos[oi, 2] * 2  # top of the object
     occluded = segments_hit_boxes(cams, tops, boxes, t_margin=0.01)
-    return list(zip(fi.tolist(), oi.tolist(), (~occluded).tolist(), occluded.tolist(),
-                    strict=True))
+    return list(
+        zip(
+            fi.tolist(),
+            oi.tolist(),
+            (~occluded).tolist(),
+            occluded.tolist(),
+            right[fi, oi].tolist(),
+            forward[fi, oi].tolist(),
+            strict=True,
+        )
+    )
+
+
+def _detection(
+    label: str, right_m: float, forward_m: float, half_w_m: float, cam: CameraProfile
+) -> Detection:
+    """A detector box (pixels) for an object at camera-frame offsets (right, forward)."""
+    ppm = cam.width / (2 * half_w_m)
+    u = cam.width / 2 + right_m * ppm
+    v = cam.height / 2 - forward_m * ppm
+    half = max(get_class(label).size_m[:2]) / 2 * ppm
+    box = [
+        max(u - half, 0.0),
+        max(v - half, 0.0),
+        min(u + half, float(cam.width)),
+        min(v + half, float(cam.height)),
+    ]
+    return Detection(label=label, bbox=[round(b, 1) for b in box])
 
 
 def _scene_contexts(flight: Flight, world: World, graph: worlds.RoadGraph) -> list[SceneContext]:
@@ -313,7 +413,9 @@ def _scene_contexts(flight: Flight, world: World, graph: worlds.RoadGraph) -> li
         jd = np.full(len(xy), np.inf)
     boxes = world.building_boxes()
     if len(boxes):
-        centers = np.column_stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2])
+        centers = np.column_stack(
+            [(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2]
+        )
         inb, _, _ = in_footprint(xy, p[:, 5], flight.half_w + 5, flight.half_l + 5, centers)
         nb = inb.sum(axis=1)
         hmax = np.where(inb, boxes[None, :, 4], 0.0).max(axis=1)
@@ -323,16 +425,26 @@ def _scene_contexts(flight: Flight, world: World, graph: worlds.RoadGraph) -> li
     areas = world.open_areas
     area_of: list[str | None] = [None] * len(xy)
     for ar in areas:
-        m = (xy[:, 0] >= ar.x_min - 10) & (xy[:, 0] <= ar.x_max + 10) & (
-            xy[:, 1] >= ar.y_min - 10) & (xy[:, 1] <= ar.y_max + 10)
+        m = (
+            (xy[:, 0] >= ar.x_min - 10)
+            & (xy[:, 0] <= ar.x_max + 10)
+            & (xy[:, 1] >= ar.y_min - 10)
+            & (xy[:, 1] <= ar.y_max + 10)
+        )
         for i in np.nonzero(m)[0]:
             if area_of[i] is None:
                 area_of[i] = ar.kind
     for i in range(len(xy)):
         road = kinds[nearest[i]] if near_d[i] <= flight.half_w[i] else None
-        out.append(SceneContext(road=road, intersection=bool(jd[i] <= flight.half_l[i]),
-                                n_buildings=int(nb[i]), max_building_m=float(hmax[i]),
-                                open_area=area_of[i]))
+        out.append(
+            SceneContext(
+                road=road,
+                intersection=bool(jd[i] <= flight.half_l[i]),
+                n_buildings=int(nb[i]),
+                max_building_m=float(hmax[i]),
+                open_area=area_of[i],
+            )
+        )
     return out
 
 
@@ -414,11 +526,19 @@ def comm_params(preset: str) -> CommParams:
     if preset == "town05":
         return CommParams(noise_power_dbm=-100.0, distance_model="geometry")
     if preset == "campus":
-        return CommParams(bandwidth_hz=5e6, noise_power_dbm=-100.0, collection_time_s=200.0,
-                          power_sum_w=0.1, power_max_w=0.1, n_antennas=8,
-                          distance_model="geometry")
-    raise InvalidInput(f"scenario must be one of {', '.join(PRESETS)}; got {preset!r}",
-                       details={"field": "scenario"})
+        return CommParams(
+            bandwidth_hz=5e6,
+            noise_power_dbm=-100.0,
+            collection_time_s=200.0,
+            power_sum_w=0.1,
+            power_max_w=0.1,
+            n_antennas=8,
+            distance_model="geometry",
+        )
+    raise InvalidInput(
+        f"scenario must be one of {', '.join(PRESETS)}; got {preset!r}",
+        details={"field": "scenario"},
+    )
 
 
 def generate_scenario(
@@ -429,12 +549,15 @@ def generate_scenario(
     frames_per_uav: int | None = None,
     errors: CaptionErrors | None = None,
     n_antennas: int | None = None,
+    detections: bool = False,
     progress: Progress | None = None,
 ) -> Scenario:
     """Build a scenario in memory (write it with ``write_scenario``; images with ``render``).
 
     ``frames_per_uav`` overrides every UAV's frame count (Town05 keeps its 2:1 fixed-wing to
     multirotor ratio) for small test scenarios; the mission duration shrinks with it.
+    ``detections`` adds detector boxes to every frame (as if the UAV ran an onboard detector
+    with the same errors as the captioner).
     """
     comm = comm_params(preset)
     if n_antennas is not None:
@@ -448,8 +571,9 @@ def generate_scenario(
     if preset == "gae5" and k != 5:
         raise InvalidInput("the gae5 construction has exactly 5 UAVs", details={"field": "uavs"})
     if frames_per_uav is not None and not (2 <= frames_per_uav <= 100_000):
-        raise InvalidInput("frames_per_uav must be in [2, 100000]",
-                           details={"field": "frames_per_uav"})
+        raise InvalidInput(
+            "frames_per_uav must be in [2, 100000]", details={"field": "frames_per_uav"}
+        )
     errors = errors or CaptionErrors()
     r_world, r_fleet, r_fly, r_obj, r_cap, r_chan, r_q, r_misc = _rngs(seed, 8)
 
@@ -468,7 +592,9 @@ def generate_scenario(
         fmr = max(frames_per_uav // 2, 2) if frames_per_uav else 1000
         fleet = _town05_fleet(r_fleet, graph, k, ffw, fmr)
         boxes = world.building_boxes()
-        centers = np.column_stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2])
+        centers = np.column_stack(
+            [(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2]
+        )
         core_mask = np.max(np.abs(centers), axis=1) <= worlds.TOWN05_CORE_M
         srv_b = int(np.argmin(np.where(core_mask, np.hypot(centers[:, 0], centers[:, 1]), np.inf)))
         world.buildings[srv_b].height_m = 30.0
@@ -485,9 +611,17 @@ def generate_scenario(
         times, series_xyz = _town05_series(flights, server, duration)
         base = world.building_boxes()[:, 4].copy()
         _, blockage_ratio = _calibrate_core_heights(
-            world, base, core_mask, srv_b, series_xyz, server, TOWN05_BLOCKAGE_TARGET,
+            world,
+            base,
+            core_mask,
+            srv_b,
+            series_xyz,
+            server,
+            TOWN05_BLOCKAGE_TARGET,
             max_height_m=min(f.member.altitude_m for f in flights if f.member.region == "urban")
-            - 10.0 if any(f.member.region == "urban" for f in flights) else 80.0,
+            - 10.0
+            if any(f.member.region == "urban" for f in flights)
+            else 80.0,
         )
     boxes = world.building_boxes()
 
@@ -499,7 +633,8 @@ def generate_scenario(
             xy = _free_point(r_obj, lambda: _random_road_point(r_obj, world), boxes)
         else:
             xy = _free_point(
-                r_obj, lambda: _road_point_near_route(r_obj, on, graph, lateral), boxes)
+                r_obj, lambda: _road_point_near_route(r_obj, on, graph, lateral), boxes
+            )
         objects.append(_object(len(objects), label, xy, r_obj, **kw))
 
     if preset == "town04":
@@ -509,7 +644,7 @@ def generate_scenario(
         absent = tuple(ABSENT_LABELS) + ("pedestrian",)
         counts = {"yes_no": 10, "where": 10, "which": 10}
         focus = None
-        initial = sorted(int(i) for i in r_misc.choice(k, size=max(k // 2, 1), replace=False))
+        initial = sorted(int(i) for i in r_misc.choice(k, size=k // 2, replace=False))
     elif preset == "gae5":
         labels = [ABNORMAL_LABELS[i] for i in r_obj.permutation(len(ABNORMAL_LABELS))]
         it = iter(labels)
@@ -524,8 +659,17 @@ def generate_scenario(
     elif preset == "town05":
         urban = [f for f in flights if f.member.region == "urban"] or flights
         suburban = [f for f in flights if f.member.region == "suburban"] or flights
-        for lab in ("green car", "blue car", "white car", "purple car", "fire truck", "bus",
-                    "taxi", "traffic cone", "motorcycle"):
+        for lab in (
+            "green car",
+            "blue car",
+            "white car",
+            "purple car",
+            "fire truck",
+            "bus",
+            "taxi",
+            "traffic cone",
+            "motorcycle",
+        ):
             place(lab, urban[int(r_obj.integers(len(urban)))])
         for _ in range(4):
             place("pedestrian", urban[int(r_obj.integers(len(urban)))])
@@ -537,20 +681,28 @@ def generate_scenario(
         absent = tuple(ABSENT_LABELS)
         counts = {"yes_no": 10, "where": 10, "which": 10, "when": 10}
         focus = None
-        initial = sorted(int(i) for i in r_misc.choice(k, size=min(3, max(k - 1, 1)),
-                                                       replace=False))
+        initial = sorted(int(i) for i in r_misc.choice(k, size=min(3, k - 1), replace=False))
     else:
         for lab in CAMPUS_LABELS:
+            if lab in CAMPUS_LANDMARKS:
+                objects.append(_object(len(objects), lab, np.array(CAMPUS_LANDMARKS[lab]), r_obj))
+                continue
             n = 3 if lab == "pedestrian" else 1
             for _ in range(n):
                 place(lab, flights[int(r_obj.integers(k))], lateral=2.0)
         absent = ("fire truck", "bus", "taxi", "traffic cone", "motorcycle", "tractor", "ambulance")
         counts = {"yes_no": 10, "where": 10, "which": 5, "when": 5}
         focus = None
-        initial = [int(r_misc.integers(k))]
+        initial = [int(r_misc.integers(k))] if k > 1 else []
 
     # --- observations + captions + frames -----------------------------------------------------
-    pool = tuple(sorted({o.label for o in objects} | set(absent)))
+    # Negatives ask about labels that are absent and that no present class can be mistaken for;
+    # hallucinations name scene classes or their look-alikes, never a label reserved for a
+    # negative, so "NO" stays the right answer from a memory built on the captions too.
+    present = {o.label for o in objects}
+    lookalikes = {t for lab in present for t in COLOUR_CONFUSIONS.get(lab, ())}
+    absent = tuple(lab for lab in absent if lab not in present and lab not in lookalikes)
+    pool = tuple(sorted(present | lookalikes))
     frames: list[Frame] = []
     observations: list[Observation] = []
     uavs: list[UAV] = []
@@ -559,10 +711,20 @@ def generate_scenario(
         m = fl.member
         obs = _observe(fl, objects, boxes)
         visible_by_frame: dict[int, list[int]] = {}
-        for fi, oi, vis, occ in obs:
-            observations.append(Observation(
-                uav_id=m.id, frame_index=fi, time=float(fl.times[fi]), object_id=objects[oi].id,
-                observer_position=[float(v) for v in fl.poses[fi, :3]], visible=vis, occluded=occ))
+        offsets: dict[tuple[int, int], tuple[float, float]] = {}
+        for fi, oi, vis, occ, right_m, fwd_m in obs:
+            offsets[(fi, oi)] = (right_m, fwd_m)
+            observations.append(
+                Observation(
+                    uav_id=m.id,
+                    frame_index=fi,
+                    time=float(fl.times[fi]),
+                    object_id=objects[oi].id,
+                    observer_position=[float(v) for v in fl.poses[fi, :3]],
+                    visible=vis,
+                    occluded=occ,
+                )
+            )
             if vis:
                 visible_by_frame.setdefault(fi, []).append(oi)
                 seen[oi].add(m.id)
@@ -572,28 +734,62 @@ def generate_scenario(
             vis = visible_by_frame.get(fi, [])
             if len(vis) > 1:  # nearest the image centre first
                 c = fl.poses[fi, :2]
-                vis = sorted(vis, key=lambda o: float(np.hypot(*(np.array(objects[o].position[:2]) - c))))
+                vis = sorted(
+                    vis, key=lambda o: float(np.hypot(*(np.array(objects[o].position[:2]) - c)))
+                )
             reported = apply_errors(r_cap, [objects[o].label for o in vis], errors, pool)
-            frames.append(Frame(uav_id=m.id, index=fi, time=float(fl.times[fi]),
-                                pose=[float(v) for v in fl.poses[fi]],
-                                caption=make_caption(r_cap, ctxs[fi], reported),
-                                payload_bits=payload))
+            dets = None
+            if detections:  # boxes for what the captioner reported (hallucinations get none)
+                dets = []
+                for o in vis:
+                    lab = objects[o].label
+                    hit = next(
+                        (c for c in (lab, *COLOUR_CONFUSIONS.get(lab, ())) if c in reported), None
+                    )
+                    if hit is not None:
+                        r_m, f_m = offsets[(fi, o)]
+                        dets.append(_detection(hit, r_m, f_m, float(fl.half_w[fi]), m.camera))
+            frames.append(
+                Frame(
+                    uav_id=m.id,
+                    index=fi,
+                    time=float(fl.times[fi]),
+                    pose=[float(v) for v in fl.poses[fi]],
+                    caption=make_caption(r_cap, ctxs[fi], reported),
+                    payload_bits=payload,
+                    detections=dets,
+                )
+            )
         cov = coverage_area_m2(fl.poses[:, :2], fl.poses[:, 5], fl.half_w, fl.half_l)
-        uavs.append(UAV(id=m.id, platform=m.platform, camera=m.camera, altitude_m=m.altitude_m,
-                        spawn=[float(m.route[0, 0]), float(m.route[0, 1]), float(m.altitude_m)],
-                        route=[[float(x), float(y)] for x, y in m.route],
-                        frame_count=m.n_frames, frame_rate_hz=m.frame_rate_hz,
-                        payload_bits=payload, coverage_m2=cov, distance_to_server_m=0.0,
-                        speed_mps=float(polyline_length_m(m.route) / max(fl.times[-1], 1e-9)),
-                        region=m.region))
+        uavs.append(
+            UAV(
+                id=m.id,
+                platform=m.platform,
+                camera=m.camera,
+                altitude_m=m.altitude_m,
+                spawn=[float(m.route[0, 0]), float(m.route[0, 1]), float(m.altitude_m)],
+                route=[[float(x), float(y)] for x, y in m.route],
+                frame_count=m.n_frames,
+                frame_rate_hz=m.frame_rate_hz,
+                payload_bits=payload,
+                coverage_m2=cov,
+                distance_to_server_m=0.0,
+                speed_mps=float(polyline_length_m(m.route) / max(fl.times[-1], 1e-9)),
+                region=m.region,
+            )
+        )
         tick("flights", fl_i + 1, len(flights))
     for i, o in enumerate(objects):
         o.seen_by = sorted(seen[i])
     observations.sort(key=lambda o: (o.uav_id, o.frame_index, o.object_id))
 
     # --- channels ------------------------------------------------------------------------------
-    kw = dict(ref_path_loss_db=comm.ref_path_loss_db, shadowing_db=comm.shadowing_db,
-              path_loss_exponent=comm.path_loss_exponent, blockage_loss_db=comm.blockage_loss_db)
+    kw = dict(
+        ref_path_loss_db=comm.ref_path_loss_db,
+        shadowing_db=comm.shadowing_db,
+        path_loss_exponent=comm.path_loss_exponent,
+        blockage_loss_db=comm.blockage_loss_db,
+    )
     ids = [u.id for u in uavs]
     if preset in ("town04", "gae5"):
         d = r_chan.uniform(comm.distance_min_m, comm.distance_max_m, k)
@@ -611,36 +807,61 @@ def generate_scenario(
             blk = np.ones(dist.shape, dtype=bool)
         g_series = ch.path_gain(dist, blk, **kw)
         h_series = ch.rayleigh_vectors(r_chan, g_series, comm.n_antennas)
-        channels = Channels(ids, h_series[0], dist[0], blk[0], g_series[0], times_s=times,
-                            h_series=h_series, blocked_series=blk, distances_series_m=dist)
+        channels = Channels(
+            ids,
+            h_series[0],
+            dist[0],
+            blk[0],
+            g_series[0],
+            times_s=times,
+            h_series=h_series,
+            blocked_series=blk,
+            distances_series_m=dist,
+        )
     for u, dk in zip(uavs, channels.distances_m, strict=True):
         u.distance_to_server_m = float(dk)
     tick("channels", 1, 1)
 
     # --- questions -----------------------------------------------------------------------------
-    questions = make_questions(r_q, objects, observations, counts=counts, absent_labels=absent,
-                               focus_labels=focus)
+    questions = make_questions(
+        r_q, objects, observations, counts=counts, absent_labels=absent, focus_labels=focus
+    )
     tick("questions", 1, 1)
 
     manifest = Manifest(
-        preset=preset, seed=int(seed), generator_version=GENERATOR_VERSION, n_uavs=k,
-        frame_rate_hz=float(fleet[0].frame_rate_hz), world_bounds=list(world.bounds),
-        server_position=[float(v) for v in server], comm=comm,
-        initial_memory_uavs=[ids[i] for i in initial], files=[],
-        blockage_ratio=blockage_ratio, caption_errors=errors.as_dict(),
+        preset=preset,
+        seed=int(seed),
+        generator_version=GENERATOR_VERSION,
+        n_uavs=k,
+        frame_rate_hz=float(fleet[0].frame_rate_hz),
+        world_bounds=list(world.bounds),
+        server_position=[float(v) for v in server],
+        comm=comm,
+        initial_memory_uavs=[ids[i] for i in initial],
+        files=[],
+        blockage_ratio=blockage_ratio,
+        caption_errors=errors.as_dict(),
         notes=_NOTES[preset],
     )
-    return Scenario(manifest=manifest, world=world, uavs=uavs, frames=frames, objects=objects,
-                    observations=observations, channels=channels, questions=questions)
+    return Scenario(
+        manifest=manifest,
+        world=world,
+        uavs=uavs,
+        frames=frames,
+        objects=objects,
+        observations=observations,
+        channels=channels,
+        questions=questions,
+    )
 
 
 _NOTES = {
     "town04": "Town04-like: highway ring + small town; 10 objects on roads; d ~ U[50, 250] m; "
-              "inspection and transmission in separate phases (links not blocked).",
+    "inspection and transmission in separate phases (links not blocked).",
     "gae5": "Paper Table I construction: UAV k has k-1 abnormal objects on its route; "
-            "M0 = memory of uav-05.",
+    "M0 = memory of uav-05.",
     "town05": "Town05-like: dense core + suburbs; rescue targets on five suburban routes; "
-              "channels along trajectories (1 s steps), core heights calibrated to the paper's "
-              "40.9 % link-blockage ratio.",
+    "channels along trajectories (1 s steps), core heights calibrated to the paper's "
+    "40.9 % link-blockage ratio.",
     "campus": "Campus field test: three UAVs, 200 s at 10 Hz; every link has 20 dB blockage.",
 }

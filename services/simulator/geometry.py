@@ -126,7 +126,7 @@ def blocked_from_crossings(
     z_crit_m: np.ndarray,
     heights_m: np.ndarray,
 ) -> np.ndarray:
-    """(P,) bool: segments blocked by boxes of ``heights_m`` (M,), from :func:`segment_box_crossings`."""
+    """(P,) bool: segments blocked by boxes of ``heights_m`` (M,), given their crossings."""
     out = np.zeros(n_segments, dtype=bool)
     hit = heights_m[box_idx] >= z_crit_m
     out[seg_idx[hit]] = True
@@ -200,9 +200,12 @@ def coverage_area_m2(
     ys = y0 + (np.arange(ny) + 0.5) * cell_m
     last = None
     for i in range(len(cam_xy)):
-        if last is not None and np.hypot(*(cam_xy[i] - cam_xy[last])) < cell_m / 2:
-            if abs(yaw_rad[i] - yaw_rad[last]) < 0.05:
-                continue
+        if (
+            last is not None
+            and np.hypot(*(cam_xy[i] - cam_xy[last])) < cell_m / 2
+            and abs(yaw_rad[i] - yaw_rad[last]) < 0.05
+        ):
+            continue
         last = i
         r = math.hypot(hw[i], hl[i])
         ix0 = max(int((cam_xy[i, 0] - r - x0) / cell_m), 0)

@@ -64,11 +64,13 @@ def quat_to_rpy(qw: float, qx: float, qy: float, qz: float) -> tuple[float, floa
 def quat_to_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
     n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+            [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+            [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+        ]
+    )
 
 
 def matrix_to_rpy(r: np.ndarray) -> tuple[float, float, float]:
@@ -175,17 +177,16 @@ def read_colmap(
     return rows
 
 
-def read_csv(
-    images_dir: Path, csv_file: Path, *, uav_id: str, report: ImportReport
-) -> list[_Row]:
+def read_csv(images_dir: Path, csv_file: Path, *, uav_id: str, report: ImportReport) -> list[_Row]:
     """CSV with a header: ``image, time, x, y, z`` and optional ``roll, pitch, yaw, uav_id``."""
     rows: list[_Row] = []
     with csv_file.open(newline="") as fh:
         reader = csv.DictReader(fh)
         need = {"image", "time", "x", "y", "z"}
         if reader.fieldnames is None or not need <= set(reader.fieldnames):
-            raise InvalidInput(f"{csv_file.name} needs columns {sorted(need)}",
-                               details={"field": "poses"})
+            raise InvalidInput(
+                f"{csv_file.name} needs columns {sorted(need)}", details={"field": "poses"}
+            )
         for lineno, rec in enumerate(reader, 2):
             try:
                 vals = [float(rec[c]) for c in ("time", "x", "y", "z")]
@@ -221,8 +222,10 @@ def write_import(
     if out_dir.exists() and any(out_dir.iterdir()):
         raise Conflict(f"{out_dir} is not empty", details={"field": "out"})
     if not rows:
-        raise InvalidInput("no frame could be imported: " + "; ".join(
-            f"{a}: {b}" for a, b in report.skipped[:5]), details={"skipped": report.skipped})
+        raise InvalidInput(
+            "no frame could be imported: " + "; ".join(f"{a}: {b}" for a, b in report.skipped[:5]),
+            details={"skipped": report.skipped},
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     by_uav: dict[str, list[_Row]] = {}
     for r in rows:
@@ -245,31 +248,68 @@ def write_import(
             rel = f"{IMAGES_DIR}/{uav_id}/{idx:05d}{r.image.suffix.lower()}"
             (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(r.image, out_dir / rel)
-            frames.append(Frame(uav_id=uav_id, index=idx, time=r.time - t0, pose=r.pose,
-                                caption=None, payload_bits=r.image.stat().st_size * 8, image=rel))
+            frames.append(
+                Frame(
+                    uav_id=uav_id,
+                    index=idx,
+                    time=r.time - t0,
+                    pose=r.pose,
+                    caption=None,
+                    payload_bits=r.image.stat().st_size * 8,
+                    image=rel,
+                )
+            )
         poses = np.array([r.pose for r in kept])
         all_xy.append(poses[:, :2])
         dts = np.diff([r.time for r in kept])
         fps = float(1.0 / np.median(dts)) if len(dts) and np.median(dts) > 0 else 0.0
         step = max(len(kept) // 200, 1)
         cam = _camera(kept[0].image, fov_deg)
-        uavs.append(UAV(id=uav_id, platform="multirotor", camera=cam,
-                        altitude_m=float(np.median(poses[:, 2])), spawn=poses[0, :3].tolist(),
-                        route=poses[::step, :2].tolist(), frame_count=len(kept),
-                        frame_rate_hz=fps, payload_bits=int(cam.frame_bytes * 8),
-                        coverage_m2=0.0, distance_to_server_m=0.0))
+        uavs.append(
+            UAV(
+                id=uav_id,
+                platform="multirotor",
+                camera=cam,
+                altitude_m=float(np.median(poses[:, 2])),
+                spawn=poses[0, :3].tolist(),
+                route=poses[::step, :2].tolist(),
+                frame_count=len(kept),
+                frame_rate_hz=fps,
+                payload_bits=int(cam.frame_bytes * 8),
+                coverage_m2=0.0,
+                distance_to_server_m=0.0,
+            )
+        )
     xy = np.vstack(all_xy)
-    bounds = [float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()),
-              float(xy[:, 1].max())]
-    manifest = Manifest(preset=f"import-{source}", seed=0, generator_version=GENERATOR_VERSION,
-                        n_uavs=len(uavs), frame_rate_hz=uavs[0].frame_rate_hz, world_bounds=bounds,
-                        server_position=[0.0, 0.0, 0.0], comm=CommParams(distance_model="geometry"),
-                        initial_memory_uavs=[], files=[],
-                        notes=f"imported from {source}; captions null; no ground truth")
-    sc = Scenario(manifest=manifest, world=World(bounds=bounds, roads=[], buildings=[],
-                                                 open_areas=[]),
-                  uavs=uavs, frames=frames, objects=[], observations=[], channels=None,
-                  questions=[])
+    bounds = [
+        float(xy[:, 0].min()),
+        float(xy[:, 1].min()),
+        float(xy[:, 0].max()),
+        float(xy[:, 1].max()),
+    ]
+    manifest = Manifest(
+        preset=f"import-{source}",
+        seed=0,
+        generator_version=GENERATOR_VERSION,
+        n_uavs=len(uavs),
+        frame_rate_hz=uavs[0].frame_rate_hz,
+        world_bounds=bounds,
+        server_position=[0.0, 0.0, 0.0],
+        comm=CommParams(distance_model="geometry"),
+        initial_memory_uavs=[],
+        files=[],
+        notes=f"imported from {source}; captions null; no ground truth",
+    )
+    sc = Scenario(
+        manifest=manifest,
+        world=World(bounds=bounds, roads=[], buildings=[], open_areas=[]),
+        uavs=uavs,
+        frames=frames,
+        objects=[],
+        observations=[],
+        channels=None,
+        questions=[],
+    )
     write_scenario(sc, out_dir)
     report.n_frames = len(frames)
     report.uav_ids = [u.id for u in uavs]
@@ -301,6 +341,7 @@ def import_flight_log(
     elif fmt == "csv":
         rows = read_csv(images_dir, poses_file, uav_id=uav_id, report=report)
     else:
-        raise InvalidInput(f"format must be tum, colmap or csv; got {fmt!r}",
-                           details={"field": "format"})
+        raise InvalidInput(
+            f"format must be tum, colmap or csv; got {fmt!r}", details={"field": "format"}
+        )
     return write_import(rows, out, source=fmt, fov_deg=fov_deg, report=report)

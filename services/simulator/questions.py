@@ -47,9 +47,7 @@ _TEMPLATES: dict[str, tuple[str, ...]] = {
 }
 
 
-def sighting_windows(
-    times_s: list[float], *, max_gap_s: float = 1.0
-) -> list[list[float]]:
+def sighting_windows(times_s: list[float], *, max_gap_s: float = 1.0) -> list[list[float]]:
     """Merge sighting times into ``[[t0, t1], ...]`` windows split at gaps over ``max_gap_s``."""
     if not times_s:
         return []
@@ -197,12 +195,21 @@ def check_answerable(
         if exp.get("yes_no") is not True:
             problems.append(f"{q.id}: expected yes for a present object")
         pos = exp.get("position")
-        if pos is None or abs(pos[0] - obj.position[0]) > 1e-3 or abs(pos[1] - obj.position[1]) > 1e-3:
+        if (
+            pos is None
+            or abs(pos[0] - obj.position[0]) > 1e-3
+            or abs(pos[1] - obj.position[1]) > 1e-3
+        ):
             problems.append(f"{q.id}: expected position differs from the object's")
-        if sorted(exp.get("uav_ids", [])) != uavs_of[obj.id] or sorted(obj.seen_by) != uavs_of[obj.id]:
+        if (
+            sorted(exp.get("uav_ids", [])) != uavs_of[obj.id]
+            or sorted(obj.seen_by) != uavs_of[obj.id]
+        ):
             problems.append(f"{q.id}: uav_ids differ from the observations")
         wins = exp.get("time_windows") or []
-        if not wins or any(abs(a[0] - b[0]) > 1e-3 or abs(a[1] - b[1]) > 1e-3
-                           for a, b in zip(wins, windows_of[obj.id], strict=False)):
+        if not wins or any(
+            abs(a[0] - b[0]) > 1e-3 or abs(a[1] - b[1]) > 1e-3
+            for a, b in zip(wins, windows_of[obj.id], strict=False)
+        ):
             problems.append(f"{q.id}: time windows differ from the observations")
     return problems

@@ -51,18 +51,35 @@ def render_map(scenario: Scenario, path: str | Path) -> Path:
     ax.set_facecolor((0.93, 0.93, 0.9))
     for a in w.open_areas:
         rgb = np.array(_AREA_RGB.get(a.kind, (180, 200, 150))) / 255
-        ax.add_patch(Rectangle((a.x_min, a.y_min), a.x_max - a.x_min, a.y_max - a.y_min,
-                               color=rgb, alpha=0.6, lw=0))
+        ax.add_patch(
+            Rectangle(
+                (a.x_min, a.y_min), a.x_max - a.x_min, a.y_max - a.y_min, color=rgb, alpha=0.6, lw=0
+            )
+        )
     for r in w.roads:
         pts = np.array(r.points)
-        ax.plot(pts[:, 0], pts[:, 1], color="0.45" if r.kind == "highway" else "0.6",
-                lw=2.4 if r.kind == "highway" else 1.2, solid_capstyle="butt", zorder=1)
+        ax.plot(
+            pts[:, 0],
+            pts[:, 1],
+            color="0.45" if r.kind == "highway" else "0.6",
+            lw=2.4 if r.kind == "highway" else 1.2,
+            solid_capstyle="butt",
+            zorder=1,
+        )
     if w.buildings:
         hmax = max(b.height_m for b in w.buildings)
         cmap = plt.get_cmap("copper_r")
         for b in w.buildings:
-            ax.add_patch(Rectangle((b.x_min, b.y_min), b.x_max - b.x_min, b.y_max - b.y_min,
-                                   color=cmap(0.2 + 0.8 * b.height_m / hmax), lw=0, zorder=2))
+            ax.add_patch(
+                Rectangle(
+                    (b.x_min, b.y_min),
+                    b.x_max - b.x_min,
+                    b.y_max - b.y_min,
+                    color=cmap(0.2 + 0.8 * b.height_m / hmax),
+                    lw=0,
+                    zorder=2,
+                )
+            )
     colours = plt.get_cmap("tab10")
     srv = scenario.manifest.server_position
     ch = scenario.channels
@@ -73,14 +90,31 @@ def render_map(scenario: Scenario, path: str | Path) -> Path:
         ax.plot(*route[0], marker="^", color=c, ms=7, zorder=4)
         if ch is not None and scenario.manifest.comm.distance_model == "geometry":
             blocked = bool(ch.blocked[i])
-            ax.plot([route[0, 0], srv[0]], [route[0, 1], srv[1]], lw=0.8, zorder=2.5,
-                    color="red" if blocked else "0.3", ls="--" if blocked else ":")
+            ax.plot(
+                [route[0, 0], srv[0]],
+                [route[0, 1], srv[1]],
+                lw=0.8,
+                zorder=2.5,
+                color="red" if blocked else "0.3",
+                ls="--" if blocked else ":",
+            )
     for o in scenario.objects:
-        ax.plot(o.position[0], o.position[1], marker="*" if o.target else "o",
-                color="red" if (o.abnormal or o.target) else "k", ms=7 if o.target else 4,
-                zorder=5)
-        ax.annotate(o.label, (o.position[0], o.position[1]), fontsize=5.5, zorder=6,
-                    xytext=(3, 3), textcoords="offset points")
+        ax.plot(
+            o.position[0],
+            o.position[1],
+            marker="*" if o.target else "o",
+            color="red" if (o.abnormal or o.target) else "k",
+            ms=7 if o.target else 4,
+            zorder=5,
+        )
+        ax.annotate(
+            o.label,
+            (o.position[0], o.position[1]),
+            fontsize=5.5,
+            zorder=6,
+            xytext=(3, 3),
+            textcoords="offset points",
+        )
     ax.plot(srv[0], srv[1], marker="P", color="magenta", ms=12, zorder=7, label="server")
     m = scenario.manifest
     title = f"{m.preset} · seed {m.seed} · {m.n_uavs} UAVs · {len(scenario.frames)} frames"
@@ -116,13 +150,19 @@ def _world_raster(scenario: Scenario, m_per_px: float):
         return (x - x0) / m_per_px, (y1 - y) / m_per_px
 
     for a in w.open_areas:
-        d.rectangle([px(a.x_min, a.y_max), px(a.x_max, a.y_min)],
-                    fill=_AREA_RGB.get(a.kind, (180, 200, 150)))
+        d.rectangle(
+            [px(a.x_min, a.y_max), px(a.x_max, a.y_min)],
+            fill=_AREA_RGB.get(a.kind, (180, 200, 150)),
+        )
     for r in w.roads:
-        d.line([px(*p) for p in r.points], fill=(90, 90, 95), width=max(int(r.width_m / m_per_px), 1))
+        d.line(
+            [px(*p) for p in r.points], fill=(90, 90, 95), width=max(int(r.width_m / m_per_px), 1)
+        )
     for b in w.buildings:
         shade = int(max(60, 200 - 2.5 * b.height_m))
-        d.rectangle([px(b.x_min, b.y_max), px(b.x_max, b.y_min)], fill=(shade, shade - 20, shade - 35))
+        d.rectangle(
+            [px(b.x_min, b.y_max), px(b.x_max, b.y_min)], fill=(shade, shade - 20, shade - 35)
+        )
     for o in scenario.objects:
         cls = get_class(o.label)
         rgb = _OBJECT_RGB.get(cls.colour or "", (230, 60, 60))
@@ -130,8 +170,15 @@ def _world_raster(scenario: Scenario, m_per_px: float):
         half_w = max(cls.size_m[1] / 2 / m_per_px, 1.5)
         c, s = math.cos(o.heading), math.sin(o.heading)
         cx, cy = px(o.position[0], o.position[1])
-        corners = [(cx + c * dl - s * dw, cy - (s * dl + c * dw)) for dl, dw in
-                   ((half_l, half_w), (half_l, -half_w), (-half_l, -half_w), (-half_l, half_w))]
+        corners = [
+            (cx + c * dl - s * dw, cy - (s * dl + c * dw))
+            for dl, dw in (
+                (half_l, half_w),
+                (half_l, -half_w),
+                (-half_l, -half_w),
+                (-half_l, half_w),
+            )
+        ]
         d.polygon(corners, fill=rgb, outline=(0, 0, 0))
     return img, (x0, y1)
 
@@ -163,16 +210,20 @@ def render_frames(
         fx, fy = math.cos(yaw), math.sin(yaw)  # forward (world)
         # world (X, Y) -> raster (col, row): col = (X - x0)/m, row = (y_top - Y)/m
         cx, cy = (x - x0) / m_per_px, (y_top - y) / m_per_px
-        du = (out_w / 2)
-        dv = (out_h / 2)
+        du = out_w / 2
+        dv = out_h / 2
         a = sx * rx
         b = -sy * fx
         c = cx - a * du - b * dv
         dd = -sx * ry
         e = sy * fy
         ff = cy - dd * du - e * dv
-        tile = img.transform((out_w, out_h), Image.Transform.AFFINE, (a, b, c, dd, e, ff),
-                             resample=Image.Resampling.BILINEAR)
+        tile = img.transform(
+            (out_w, out_h),
+            Image.Transform.AFFINE,
+            (a, b, c, dd, e, ff),
+            resample=Image.Resampling.BILINEAR,
+        )
         rel = f"{IMAGES_DIR}/{f.uav_id}/{f.index:05d}.png"
         target = root / rel
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -399,21 +399,23 @@ def load_channels(path: Path) -> Channels:
 # --------------------------------------------------------------------------------------------
 
 
-def write_scenario(scenario: Scenario, directory: str | Path) -> Path:
+def write_scenario(
+    scenario: Scenario, directory: str | Path, *, extra_files: Iterable[str] = ()
+) -> Path:
     """Write ``scenario`` under ``directory`` (created if needed); returns the directory.
 
     Images are not written here: the renderer puts them under ``images/`` and frames reference
-    them by relative path.
+    them by relative path. ``extra_files`` (e.g. ``map.png``) are listed in the manifest.
     """
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
-    files = [MANIFEST, WORLD, UAVS, FRAMES, OBJECTS, OBSERVATIONS, QUESTIONS]
+    files = [MANIFEST, WORLD, UAVS, FRAMES, OBJECTS, OBSERVATIONS, QUESTIONS, *extra_files]
     if scenario.channels is not None:
         files.append(CHANNELS)
     if any(f.image for f in scenario.frames):
         files.append(IMAGES_DIR + "/")
     m = scenario.manifest
-    m.files = sorted(files)
+    m.files = sorted(set(files))
     m.n_uavs = len(scenario.uavs)
     m.n_frames = len(scenario.frames)
     m.n_objects = len(scenario.objects)
@@ -479,9 +481,7 @@ def load_scenario(
         raise NotFound(f"scenario file {FRAMES} is missing in {root}")
     frames = [_frame_from(r) for r in _read_jsonl(root / FRAMES)]
     objects = (
-        [SceneObject(**o) for o in _read_json(root / OBJECTS)]
-        if (root / OBJECTS).is_file()
-        else []
+        [SceneObject(**o) for o in _read_json(root / OBJECTS)] if (root / OBJECTS).is_file() else []
     )
     observations = (
         [Observation(**o) for o in _read_jsonl(root / OBSERVATIONS)]

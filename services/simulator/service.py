@@ -24,6 +24,7 @@ def simulate(
     draw_map: bool = True,
     errors: CaptionErrors | None = None,
     n_antennas: int | None = None,
+    detections: bool = False,
     overwrite: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> Scenario:
@@ -35,18 +36,29 @@ def simulate(
     root = Path(out_dir)
     if root.exists() and any(root.iterdir()) and not overwrite:
         if (root / MANIFEST).exists():
-            raise Conflict(f"{root} already holds a scenario; pass overwrite to replace it",
-                           details={"field": "out"})
+            raise Conflict(
+                f"{root} already holds a scenario; pass overwrite to replace it",
+                details={"field": "out"},
+            )
         raise Conflict(f"{root} is not empty", details={"field": "out"})
-    scenario = generate_scenario(preset, seed=seed, n_uavs=n_uavs, frames_per_uav=frames_per_uav,
-                                 errors=errors, n_antennas=n_antennas, progress=progress)
+    scenario = generate_scenario(
+        preset,
+        seed=seed,
+        n_uavs=n_uavs,
+        frames_per_uav=frames_per_uav,
+        errors=errors,
+        n_antennas=n_antennas,
+        detections=detections,
+        progress=progress,
+    )
     root.mkdir(parents=True, exist_ok=True)
     if images:
         from services.simulator.render import render_frames
 
-        render_frames(scenario, root,
-                      progress=(lambda d, t: progress("images", d, t)) if progress else None)
-    write_scenario(scenario, root)
+        render_frames(
+            scenario, root, progress=(lambda d, t: progress("images", d, t)) if progress else None
+        )
+    write_scenario(scenario, root, extra_files=[MAP_FILE] if draw_map else [])
     if draw_map:
         from services.simulator.render import render_map
 

@@ -62,8 +62,11 @@ class RoadGraph:
 
     def to_roads(self) -> list[Road]:
         return [
-            Road(kind=self.kind[(i, j)], points=[list(self.nodes[i]), list(self.nodes[j])],
-                 width_m=self.width[(i, j)])
+            Road(
+                kind=self.kind[(i, j)],
+                points=[list(self.nodes[i]), list(self.nodes[j])],
+                width_m=self.width[(i, j)],
+            )
             for i, j in self.edges()
         ]
 
@@ -151,10 +154,20 @@ def town04(rng: np.random.Generator) -> tuple[World, RoadGraph]:
     lot = ((park[0] + 2) % 4, (park[1] + 1) % 4)
     buildings = _fill_blocks(rng, town, None, 5.0, (6.0, 18.0), (1, 3), 6.0, skip={park, lot})
     areas = [
-        OpenArea("park", town[park[0]] + 8, town[park[1]] + 8, town[park[0] + 1] - 8,
-                 town[park[1] + 1] - 8),
-        OpenArea("parking lot", town[lot[0]] + 8, town[lot[1]] + 8, town[lot[0] + 1] - 8,
-                 town[lot[1] + 1] - 8),
+        OpenArea(
+            "park",
+            town[park[0]] + 8,
+            town[park[1]] + 8,
+            town[park[0] + 1] - 8,
+            town[park[1] + 1] - 8,
+        ),
+        OpenArea(
+            "parking lot",
+            town[lot[0]] + 8,
+            town[lot[1]] + 8,
+            town[lot[0] + 1] - 8,
+            town[lot[1] + 1] - 8,
+        ),
         OpenArea("field", 230.0, 230.0, 430.0, 430.0),
         OpenArea("field", -430.0, 230.0, -230.0, 430.0),
         OpenArea("field", -430.0, -430.0, -230.0, -230.0),
@@ -196,8 +209,9 @@ def town05(rng: np.random.Generator, core_height_scale: float = 1.0) -> tuple[Wo
         g.add_line([(x, y) for y in core[::2]], "street", 8.0)
         g.add_line([(y, x) for y in core[::2]], "street", 8.0)
     plaza = (int(rng.integers(2, 6)), int(rng.integers(2, 6)))
-    core_b = _fill_blocks(rng, core, None, 5.0, (22.0, 60.0), (1, 2), 2.0, skip={plaza},
-                          fill_fraction=(0.7, 0.95))
+    core_b = _fill_blocks(
+        rng, core, None, 5.0, (22.0, 60.0), (1, 2), 2.0, skip={plaza}, fill_fraction=(0.7, 0.95)
+    )
     for b in core_b:
         b.height_m *= core_height_scale
     houses: list[Building] = []
@@ -205,18 +219,32 @@ def town05(rng: np.random.Generator, core_height_scale: float = 1.0) -> tuple[Wo
     for i in range(len(sub) - 1):
         for j in range(len(sub) - 1):
             cx0, cx1, cy0, cy1 = sub[i], sub[i + 1], sub[j], sub[j + 1]
-            if max(abs(cx0), abs(cx1)) <= TOWN05_CORE_M + 80 and max(
-                abs(cy0), abs(cy1)
-            ) <= TOWN05_CORE_M + 80:
+            if (
+                max(abs(cx0), abs(cx1)) <= TOWN05_CORE_M + 80
+                and max(abs(cy0), abs(cy1)) <= TOWN05_CORE_M + 80
+            ):
                 continue
             if rng.random() < 0.18:
                 parks.append(OpenArea("park", cx0 + 6, cy0 + 6, cx1 - 6, cy1 - 6))
                 continue
-            houses += _fill_blocks(rng, [cx0, cx1], [cy0, cy1], 4.0, (5.0, 11.0), (2, 4), 6.0,
-                                   fill_fraction=(0.25, 0.45))
+            houses += _fill_blocks(
+                rng,
+                [cx0, cx1],
+                [cy0, cy1],
+                4.0,
+                (5.0, 11.0),
+                (2, 4),
+                6.0,
+                fill_fraction=(0.25, 0.45),
+            )
     areas = [
-        OpenArea("plaza", core[plaza[0]] + 6, core[plaza[1]] + 6, core[plaza[0] + 1] - 6,
-                 core[plaza[1] + 1] - 6),
+        OpenArea(
+            "plaza",
+            core[plaza[0]] + 6,
+            core[plaza[1]] + 6,
+            core[plaza[0] + 1] - 6,
+            core[plaza[1] + 1] - 6,
+        ),
         *parks,
     ]
     return World([-560.0, -560.0, 560.0, 560.0], g.to_roads(), core_b + houses, areas), g
@@ -230,8 +258,9 @@ def campus(rng: np.random.Generator) -> tuple[World, RoadGraph]:
     g.add_line([(-220.0, -150.0), (-150.0, -150.0)], "street", 8.0)
     g.add_line([(150.0, 150.0), (220.0, 150.0)], "street", 8.0)
     skip = {(1, 1), (2, 2), (2, 1)}
-    halls = _fill_blocks(rng, xs, None, 2.5, (10.0, 24.0), (1, 1), 8.0, skip=skip,
-                         fill_fraction=(0.45, 0.7))
+    halls = _fill_blocks(
+        rng, xs, None, 2.5, (10.0, 24.0), (1, 1), 8.0, skip=skip, fill_fraction=(0.45, 0.7)
+    )
     areas = [
         OpenArea("lawn", xs[1] + 5, xs[1] + 5, xs[2] - 5, xs[2] - 5),
         OpenArea("plaza", xs[2] + 5, xs[2] + 5, xs[3] - 5, xs[3] - 5),

@@ -19,7 +19,7 @@ def test_presence_yes_and_no(memory):
     yes = answer_question(ret(memory), "Was a fire engine spotted anywhere?")
     assert yes.type == "yes_no" and yes.yes_no is True
     assert set(yes.uav_ids) == {"uav-01", "uav-02"}
-    assert yes.supporting_ids and set(yes.supporting_ids) <= {1, 2, 3}
+    assert yes.supporting_ids and set(yes.supporting_ids) <= {1, 2, 3, 4}
     assert yes.evidence[0].memory_id in yes.supporting_ids
 
     no = answer_question(ret(memory), "Is there a red car?")
@@ -74,3 +74,14 @@ def test_bounded_rounds_and_timeout(memory):
     assert res.rounds == 1 and res.yes_no is False
     res = answer_question(ret(memory), "Is there a tractor?", timeout_s=0.0)
     assert res.rounds == 0 and any(s.get("step") == "timeout" for s in res.trace)
+
+
+def test_lone_caption_errors_are_not_trusted(memory):
+    res = answer_question(ret(memory), "Is there a police car?")
+    assert res.yes_no is False
+    assert any(s.get("step") == "uncorroborated" and 4 in s["ignored"] for s in res.trace)
+    assert any(s.get("step") == "corroborate" for s in res.trace)  # used the time tool
+    trusting = answer_question(ret(memory), "Is there a police car?", corroborate=False)
+    assert trusting.yes_no is True and trusting.supporting_ids == [4]
+    # sparse frames (no neighbour close in time) cannot be contradicted
+    assert answer_question(ret(memory), "Is there a basketball court?").yes_no is True

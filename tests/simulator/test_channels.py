@@ -17,8 +17,9 @@ def test_rayleigh_mean_gain_matches_path_loss_formula():
     mean_power = np.mean(np.abs(h) ** 2, axis=(0, 2))
     np.testing.assert_allclose(mean_power / g, 1.0, atol=0.01)
     # MRC array gain: E||h||^2 = N * gain; entries are circular (real/imag halves)
-    np.testing.assert_allclose(np.mean(np.sum(np.abs(h) ** 2, axis=2), axis=0) / (256 * g), 1.0,
-                               atol=0.01)
+    np.testing.assert_allclose(
+        np.mean(np.sum(np.abs(h) ** 2, axis=2), axis=0) / (256 * g), 1.0, atol=0.01
+    )
     assert np.mean(h.real**2) == pytest.approx(np.mean(h.imag**2), rel=0.02)
 
 

@@ -29,7 +29,10 @@ def test_paper_labels_are_known_with_plurals():
 def test_find_labels_longest_first_and_synonyms():
     text = "A fire engine stands next to a fire; a yellow taxi and two Traffic Cones nearby."
     assert find_labels(text) == ["fire truck", "fire", "taxi", "traffic cone"]
-    assert find_labels("An injured person lies near a pedestrian.") == ["injured person", "pedestrian"]
+    assert find_labels("An injured person lies near a pedestrian.") == [
+        "injured person",
+        "pedestrian",
+    ]
     assert find_labels("a yellow bike by the sculpture") == ["yellow bicycle", "statue"]
     assert find_labels("Aerial view of a multi-lane highway.") == []
 

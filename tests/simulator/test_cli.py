@@ -10,14 +10,27 @@ from services.simulator.scenario import load_scenario
 
 
 def _laqa(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cli.main", *args], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_simulate_cli_end_to_end_with_images(tmp_path):
     out = tmp_path / "sc"
-    res = _laqa("simulate", "--scenario", "town04", "--uavs", "2", "--seed", "7", "--frames", "40",
-                "--out", str(out), "--images")
+    res = _laqa(
+        "simulate",
+        "--scenario",
+        "town04",
+        "--uavs",
+        "2",
+        "--seed",
+        "7",
+        "--frames",
+        "40",
+        "--out",
+        str(out),
+        "--images",
+    )
     assert res.returncode == 0, res.stderr
     assert "2 UAVs, 80 frames" in res.stdout
     with Image.open(out / "map.png") as im:
@@ -31,8 +44,9 @@ def test_simulate_cli_end_to_end_with_images(tmp_path):
         px = list(im.getdata())
         assert len(set(px)) > 3  # a rendered scene, not a blank tile
     # an existing scenario is not silently overwritten
-    again = _laqa("simulate", "--scenario", "town04", "--uavs", "2", "--frames", "40",
-                  "--out", str(out))
+    again = _laqa(
+        "simulate", "--scenario", "town04", "--uavs", "2", "--frames", "40", "--out", str(out)
+    )
     assert again.returncode == 2 and "already holds a scenario" in again.stderr
 
 
@@ -42,8 +56,21 @@ def test_simulate_cli_rejects_unknown_preset(tmp_path):
 
 
 def test_campus_captions_use_class_labels(tmp_path):
-    res = _laqa("simulate", "--scenario", "campus", "--frames", "300", "--out", str(tmp_path / "c"),
-                "--miss", "0", "--colour", "0", "--hallucination", "0")
+    res = _laqa(
+        "simulate",
+        "--scenario",
+        "campus",
+        "--frames",
+        "300",
+        "--out",
+        str(tmp_path / "c"),
+        "--miss",
+        "0",
+        "--colour",
+        "0",
+        "--hallucination",
+        "0",
+    )
     assert res.returncode == 0, res.stderr
     sc = load_scenario(tmp_path / "c")
     assert sc.manifest.comm.n_antennas == 8 and sc.manifest.server_position[:2] == [0.0, 35.0]
@@ -55,3 +82,39 @@ def test_campus_captions_use_class_labels(tmp_path):
     # with the error model off, captions name exactly what is visible
     for f in sc.frames:
         assert set(find_labels(f.caption)) == vis.get((f.uav_id, f.index), set()), f.caption
+
+
+def test_byte_identical_across_processes(tmp_path):
+    import hashlib
+    import os
+
+    digests = []
+    for hs in ("1", "2"):
+        out = tmp_path / f"p{hs}"
+        res = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "simulate",
+                "--scenario",
+                "town05",
+                "--frames",
+                "60",
+                "--seed",
+                "3",
+                "--antennas",
+                "4",
+                "--out",
+                str(out),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env={**os.environ, "PYTHONHASHSEED": hs},
+        )
+        assert res.returncode == 0, res.stderr
+        digests.append(
+            {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())}
+        )
+    assert digests[0] == digests[1] and "map.png" in digests[0]

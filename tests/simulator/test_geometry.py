@@ -18,8 +18,14 @@ def test_footprint_extents_and_rotation():
     assert float(hw) == pytest.approx(40 * math.tan(math.radians(30)))
     assert float(hl) == pytest.approx(float(hw) * 720 / 1280)
     cam = np.array([[0.0, 0.0]])
-    pts = np.array([[float(hl) - 0.5, 0.0], [float(hl) + 0.5, 0.0], [0.0, float(hw) - 0.5],
-                    [0.0, float(hw) + 0.5]])
+    pts = np.array(
+        [
+            [float(hl) - 0.5, 0.0],
+            [float(hl) + 0.5, 0.0],
+            [0.0, float(hw) - 0.5],
+            [0.0, float(hw) + 0.5],
+        ]
+    )
     inside, right, fwd = in_footprint(cam, np.array([0.0]), hw, hl, pts)
     assert inside[0].tolist() == [True, False, True, False]
     assert fwd[0, 0] == pytest.approx(float(hl) - 0.5)
@@ -47,6 +53,7 @@ def test_coverage_single_footprint_and_strip():
     one = coverage_area_m2(np.array([[0.0, 0.0]]), np.array([0.3]), hw, hl, cell_m=0.5)
     assert one == pytest.approx(4 * hw * hl, rel=0.03)
     xs = np.linspace(0, 100, 201)
-    strip = coverage_area_m2(np.column_stack([xs, np.zeros_like(xs)]), np.zeros_like(xs), hw, hl,
-                             cell_m=1.0)
+    strip = coverage_area_m2(
+        np.column_stack([xs, np.zeros_like(xs)]), np.zeros_like(xs), hw, hl, cell_m=1.0
+    )
     assert strip == pytest.approx((100 + 2 * hl) * 2 * hw, rel=0.03)

@@ -98,9 +98,24 @@ def test_csv_import_and_cli(tmp_path):
         "image,time,x,y,z,yaw\na0.png,0.0,1,2,30,0.1\na1.png,0.5,2,3,30,0.2\n"
         "a2.png,1.0,inf,3,30,0\nmissing.png,1.5,1,1,30,0\n"
     )
-    res = subprocess.run([sys.executable, "-m", "cli.main", "import", "csv", "--images", str(imgs),
-                          "--poses", str(tmp_path / "log.csv"), "--out", str(tmp_path / "out")],
-                         capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "import",
+            "csv",
+            "--images",
+            str(imgs),
+            "--poses",
+            str(tmp_path / "log.csv"),
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     assert "imported 2 frames" in res.stdout and "skipped 2" in res.stdout
     assert "image file missing" in res.stdout

@@ -18,6 +18,9 @@ def test_town04_question_set_matches_paper(town04_full):
     placed = {o.label for o in town04_full.objects}
     assert placed == set(TOWN04_LABELS)
     assert all(q.label not in placed for q in neg)
+    # no caption of the scenario names a negative's label (no look-alike, no hallucination)
+    neg_labels = {q.label for q in neg}
+    assert not any(neg_labels & set(find_labels(f.caption)) for f in town04_full.frames)
     assert len({q.question for q in qs}) > 20  # varied phrasings
     for q in qs:
         assert find_labels(q.question) == [q.label]
@@ -29,6 +32,9 @@ def test_every_question_answerable_from_ground_truth(preset, frames):
     sc = generate_scenario(preset, seed=4, frames_per_uav=frames)
     assert sc.questions
     assert check_answerable(sc.questions, sc.objects, sc.observations) == []
+    for o in sc.observations:  # the observer's x–y answers "where" within 50 m
+        p = sc.object(o.object_id).position
+        assert ((p[0] - o.observer_position[0]) ** 2 + (p[1] - o.observer_position[1]) ** 2) < 35**2
     for q in sc.questions:
         if q.object_id is not None:
             obj = sc.object(q.object_id)

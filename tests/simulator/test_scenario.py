@@ -42,8 +42,15 @@ def test_roundtrip_and_contents(town04_small):
     sc = load_scenario(town04_small)
     m = sc.manifest
     assert m.preset == "town04" and m.n_uavs == 4 and len(sc.frames) == 4 * 300
-    assert set(m.files) >= {"frames.jsonl", "objects.json", "observations.jsonl", "uavs.json",
-                            "channels.npz", "questions.jsonl", "manifest.json"}
+    assert set(m.files) >= {
+        "frames.jsonl",
+        "objects.json",
+        "observations.jsonl",
+        "uavs.json",
+        "channels.npz",
+        "questions.jsonl",
+        "manifest.json",
+    }
     assert len(m.initial_memory_uavs) == 2 and set(m.initial_memory_uavs) <= {u.id for u in sc.uavs}
     assert m.comm.n_antennas == 256 and m.comm.bandwidth_hz == 10e6
     assert m.comm.noise_power_w == pytest.approx(1e-10)
@@ -56,8 +63,9 @@ def test_roundtrip_and_contents(town04_small):
     assert 50 <= u.distance_to_server_m <= 250
     # channels: K x N complex vectors whose power follows the path-loss formula of the distances
     assert sc.channels.h.shape == (4, 256) and np.iscomplexobj(sc.channels.h)
-    np.testing.assert_allclose(sc.channels.path_gain,
-                               1e-5 * sc.channels.distances_m**-3.0, rtol=1e-9)
+    np.testing.assert_allclose(
+        sc.channels.path_gain, 1e-5 * sc.channels.distances_m**-3.0, rtol=1e-9
+    )
     # writing the loaded scenario again reproduces the files (format is stable)
     out = write_scenario(sc, town04_small.parent / "again")
     for name in ("frames.jsonl", "objects.json", "uavs.json", "questions.jsonl"):
@@ -95,3 +103,29 @@ def test_refuses_bad_input(tmp_path):
         simulate("town04", tmp_path / "full", n_uavs=1, frames_per_uav=10)
     with pytest.raises(NotFound):
         load_scenario(tmp_path / "missing")
+
+
+def test_detections_only_when_asked(tmp_path):
+    from services.simulator.classes import find_labels
+
+    sc = simulate(
+        "town04",
+        tmp_path / "d",
+        seed=1,
+        n_uavs=3,
+        frames_per_uav=400,
+        detections=True,
+        draw_map=False,
+    )
+    loaded = load_scenario(tmp_path / "d")
+    with_boxes = [f for f in loaded.frames if f.detections]
+    assert with_boxes and all(f.detections is not None for f in loaded.frames)
+    for f in with_boxes:
+        labels = set(find_labels(f.caption))
+        for d in f.detections:
+            assert d.label in labels  # a box for something the caption names
+            x0, y0, x1, y1 = d.bbox
+            assert 0 <= x0 < x1 <= 1280 and 0 <= y0 < y1 <= 720
+    row = json.loads((tmp_path / "d" / "frames.jsonl").read_text().splitlines()[0])
+    assert "detections" in row
+    assert sc.manifest.n_frames == 1200

@@ -18,8 +18,15 @@ def test_town05_blockage_ratio_and_dynamic_channels(seed):
     boxes = sc.world.building_boxes()
     srv = np.array(sc.manifest.server_position)
     frames = {(f.uav_id, f.index): f for f in sc.frames}
-    pos = np.array([[frames[(u.id, min(int(round(t * u.frame_rate_hz)), u.frame_count - 1))].pose[:3]
-                     for u in sc.uavs] for t in c.times_s])
+    pos = np.array(
+        [
+            [
+                frames[(u.id, min(int(round(t * u.frame_rate_hz)), u.frame_count - 1))].pose[:3]
+                for u in sc.uavs
+            ]
+            for t in c.times_s
+        ]
+    )
     blocked = ch.link_blocked(pos, srv, boxes)
     np.testing.assert_array_equal(blocked, c.blocked_series)
     assert abs(blocked.mean() - 0.409) <= 0.03

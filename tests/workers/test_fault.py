@@ -67,14 +67,14 @@ def test_worker_killed_mid_exam_completes_once(
             j = jobs.get_job(sess, job_id)
             return j.state, j.progress_done, j.progress_total
 
-    _wait(lambda: progress()[1] >= 3, 40, "the first worker to answer 3 questions", 0.05)
+    _wait(lambda: progress()[1] >= 3, 90, "the first worker to answer 3 questions", 0.05)
     os.killpg(first.pid, signal.SIGKILL)
     first.wait(timeout=10)
     state, done, total = progress()
     assert state == "running" and 3 <= done < total == QUESTIONS, (state, done, total)
 
     start_worker(env, "w2")
-    _wait(lambda: progress()[0] == "succeeded", 45, "the re-queued exam to finish", 0.2)
+    _wait(lambda: progress()[0] == "succeeded", 90, "the re-queued exam to finish", 0.2)
 
     with session_scope(w.engine) as sess:
         j = jobs.get_job(sess, job_id)

@@ -139,7 +139,8 @@ class DQNSolver:
     k_train : sequence of int
         Fleet sizes drawn uniformly per training episode.
     max_train_s : float
-        Wall-clock cap on training (stops early, keeps what it learned).
+        Cap on training CPU time of this process (stops early, keeps what it learned). CPU
+        time rather than wall-clock, so a busy machine does not change what gets trained.
     seed : int
     """
 
@@ -147,7 +148,7 @@ class DQNSolver:
         self,
         k_max: int = 20,
         hidden: Sequence[int] = (64, 32),
-        episodes: int = 3000,
+        episodes: int = 2000,
         batch_size: int = 64,
         buffer_size: int = 20000,
         target_every: int = 250,
@@ -219,11 +220,11 @@ class DQNSolver:
         buf_next_mask = np.zeros((cap, k_pad), dtype=bool)
         n_stored, head, steps = 0, 0, 0
         returns: list[float] = []
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         decay = max(1, int(0.7 * self.episodes))
         self.episodes_run_ = 0
         for ep in range(self.episodes):
-            if time.perf_counter() - t0 > self.max_train_s:
+            if time.process_time() - t0 > self.max_train_s:
                 break
             eps = self.eps_end + (self.eps_start - self.eps_end) * max(0.0, 1 - ep / decay)
             k = int(rng.choice(self.k_train))
@@ -263,7 +264,7 @@ class DQNSolver:
         online.eval()
         self.model_ = online
         self.returns_ = returns
-        self.train_time_s_ = time.perf_counter() - t0
+        self.train_cpu_s_ = time.process_time() - t0
         self._export_numpy()
         return self
 

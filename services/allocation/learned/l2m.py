@@ -4,10 +4,12 @@ The network scores every slot of a fixed ``K_max``-slot layout with one shared M
 100-72-20 as in the paper) over scale-free per-slot features plus instance aggregates
 (`features.py`); unused slots are zero-padded and their logits masked. It is trained with focal
 loss and AdamW on PSO's 0/1 decisions. A constraint-aware decoder turns scores into a decision
-that is always feasible: slots are admitted in decreasing predicted probability, each one only if
-the set stays feasible under the exact minimal-power test, and the powers are the minimal powers
-of that test. Because adding a feasible UAV never lowers Σ η·QoM, the decoder keeps walking past
-low-probability slots: the network's job is the order, the exact test's job is feasibility.
+that is always feasible: slots are admitted in a preference order, each one only if the set stays
+feasible under the exact minimal-power test, and the powers are the minimal powers of that test.
+Because adding a feasible UAV never lowers Σ η·QoM, the decoder keeps walking past low-probability
+slots: the network's job is the order, the exact test's job is feasibility. The default decoder
+tries two orders, decreasing probability (the paper's) and decreasing expected gain p_k · w_k, and
+keeps the better feasible set (see `decoder_orders`; measured in benchmarks/l2m_generalisation.py).
 
 Estimator conventions follow scikit-learn: hyper-parameters in ``__init__``, learned state in
 trailing-underscore attributes, ``save``/``load`` of a versioned file. Inference for one instance

@@ -128,7 +128,7 @@ def train_l2m(
 
 def train_dqn(
     *,
-    episodes: int = 3000,
+    episodes: int = 2000,
     k: int = 10,
     seed: int = 0,
     out: str | Path | None = None,
@@ -138,8 +138,8 @@ def train_dqn(
 ) -> TrainResult:
     """Train the DQN baseline on reward only (random Town04 instances with K UAVs) and save.
 
-    Training stops at ``episodes`` or after ``max_train_s`` seconds, whichever comes first (the
-    card records how many episodes ran, so a time-capped run is visible as such).
+    Training stops at ``episodes`` or after ``max_train_s`` CPU seconds, whichever comes first
+    (the card records how many episodes ran, so a capped run is visible as such).
     """
     from services.allocation.learned.dqn import FORMAT_VERSION as DQN_FORMAT
     from services.allocation.learned.dqn import DQNSolver
