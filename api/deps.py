@@ -65,7 +65,9 @@ def memory_store_for(settings: Settings, dim: int) -> MemoryStore:
         if store is None:
             from services.memory.client import connect
 
-            store = MemoryStore(connect(settings), dim=dim, prefix=settings.milvus_collection_prefix)
+            store = MemoryStore(
+                connect(settings), dim=dim, prefix=settings.milvus_collection_prefix
+            )
             store.ensure_collections()
             _stores[key] = store
     return store

@@ -277,9 +277,7 @@ def get_frame_image(frame_id: int, session: SessionDep, blobs: BlobStoreDep) -> 
     return Response(data, media_type=IMAGE_FORMATS.get(sniff_format(data) or "", "image/png"))
 
 
-@router.get(
-    "/uavs/{uav_id}/frames", response_model=list[FrameRead], responses=error_responses(404)
-)
+@router.get("/uavs/{uav_id}/frames", response_model=list[FrameRead], responses=error_responses(404))
 def list_uav_frames(
     uav_id: str,
     session: SessionDep,
@@ -343,9 +341,7 @@ def search_memories(
     summary="Readiness: the database and Milvus answer",
     responses=error_responses(503),
 )
-def readyz(
-    session: SessionDep, settings: SettingsDep, embedder: EmbedderDep
-) -> dict[str, object]:
+def readyz(session: SessionDep, settings: SettingsDep, embedder: EmbedderDep) -> dict[str, object]:
     checks: dict[str, str] = {}
     try:
         session.execute(text("SELECT 1"))
@@ -359,8 +355,9 @@ def readyz(
     except (AppError, Exception) as exc:  # noqa: BLE001
         checks["milvus"] = f"error: {getattr(exc, 'message', exc)}"
     if any(v != "ok" for v in checks.values()):
-        raise BackendUnavailable("not ready: " + "; ".join(f"{k} {v}" for k, v in checks.items()),
-                                 details=checks)
+        raise BackendUnavailable(
+            "not ready: " + "; ".join(f"{k} {v}" for k, v in checks.items()), details=checks
+        )
     return {"status": "ready", "checks": checks}
 
 

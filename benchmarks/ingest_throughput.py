@@ -36,10 +36,32 @@ from services.memory.server import MilvusLiteServer, free_port  # noqa: E402
 from services.stack import child_env, wait_http  # noqa: E402
 
 COLOURS = ["red", "white", "blue", "black", "silver", "yellow", "green", "grey"]
-THINGS = ["fire truck", "sedan", "delivery van", "pedestrian", "cyclist", "bus", "police car",
-          "pickup truck", "motorbike", "ambulance", "crane", "tractor"]
-PLACES = ["gas station", "roundabout", "highway bridge", "warehouse", "school", "parking lot",
-          "traffic light", "construction site", "river bank", "train station"]
+THINGS = [
+    "fire truck",
+    "sedan",
+    "delivery van",
+    "pedestrian",
+    "cyclist",
+    "bus",
+    "police car",
+    "pickup truck",
+    "motorbike",
+    "ambulance",
+    "crane",
+    "tractor",
+]
+PLACES = [
+    "gas station",
+    "roundabout",
+    "highway bridge",
+    "warehouse",
+    "school",
+    "parking lot",
+    "traffic light",
+    "construction site",
+    "river bank",
+    "train station",
+]
 
 
 def captions(n: int, seed: int = 0) -> list[str]:
@@ -102,9 +124,21 @@ def main() -> None:
         env["LAQA_MAX_BATCH_FRAMES"] = str(settings.max_batch_frames)
         log = open(tmp_path / "api.log", "ab")  # noqa: SIM115
         api = subprocess.Popen(  # noqa: S603
-            [sys.executable, "-m", "uvicorn", "api.ingestion:app", "--host", "127.0.0.1",
-             "--port", str(port), "--log-level", "warning"],
-            env=env, stdout=log, stderr=subprocess.STDOUT,
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "api.ingestion:app",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--log-level",
+                "warning",
+            ],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
             cwd=Path(__file__).resolve().parents[1],
         )
         try:

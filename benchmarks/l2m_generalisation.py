@@ -26,7 +26,13 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from services.allocation.learned.instances import random_instances
-from services.allocation.learned.l2m import L2MSolver, decode, decoder_orders, greedy_admit
+from services.allocation.learned.l2m import (
+    L2MSolver,
+    decode,
+    decoder_orders,
+    greedy_admit,
+    shipped_model,
+)
 from services.allocation.learned.training import train_l2m
 from services.allocation.solvers import solve
 
@@ -74,6 +80,7 @@ def main() -> None:
                 bar.advance(t_ref)
 
         rows: dict[str, dict[int, dict[str, list[float]]]] = {d: {} for d in DECODERS}
+        reproduced: bool | None = None
         t_label = bar.add_task("labels (pso)", total=args.train_instances, info="")
         t_epoch = bar.add_task("epochs", total=args.epochs, info="")
         t_eval = bar.add_task("evaluate", total=n_test * len(args.seeds), info="")
@@ -90,6 +97,8 @@ def main() -> None:
                 on_epoch=lambda d, t, loss: bar.update(t_epoch, completed=d, info=f"{loss:.4f}"),
             )
             model: L2MSolver = res.model
+            if seed == 0 and args.train_instances == 4000 and args.epochs == 60:
+                reproduced = _same_weights(model, shipped_model())
             for k, instances in tests.items():
                 for dec_name in DECODERS:
                     rows[dec_name].setdefault(k, {"ratio": [], "n": [], "feasible": [], "t": []})
@@ -117,14 +126,24 @@ def main() -> None:
         f"seeds {args.seeds}; test: {args.test_instances} fresh instances per K (seed "
         f"{args.test_seed}), ratios against the exact branch-and-bound optimum. "
         f"Machine load (1-min average) {load_before[0]:.1f} before, {load_after[0]:.1f} after "
-        f"on {os.cpu_count()} cores.",
+        f"on {os.cpu_count()} cores."
+        + (
+            ""
+            if reproduced is None
+            else " Seed 0 reproduces the shipped weights bit for bit: "
+            + ("yes." if reproduced else "NO.")
+        ),
         "",
         "| K | L2M % of optimum (mean ± sd over seeds) | min % | paper % | UAVs L2M / optimum | "
         "feasible | L2M ms/instance (median, best of 3) | PSO % | PSO ms (median) "
         "| greedy-by-weight % |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    summary: dict[str, object] = {"args": {k: str(v) for k, v in vars(args).items()}}
+    summary: dict[str, object] = {
+        "args": {k: str(v) for k, v in vars(args).items()},
+        "reproduces_shipped": reproduced,
+        "load_avg_1min": [load_before[0], load_after[0]],
+    }
     for k in args.ks:
         row = rows["best"][k]
         ratios = np.asarray(row["ratio"]).reshape(per_seed, -1)
@@ -177,6 +196,13 @@ def main() -> None:
     args.out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
     _plot(args, rows, ref, args.out.with_suffix(".png"))
     console.print(f"saved {args.out.with_suffix('.md')}, .json and .png")
+
+
+def _same_weights(a: L2MSolver, b: L2MSolver) -> bool:
+    return all(
+        np.array_equal(wa, wb) and np.array_equal(ba, bb)
+        for (wa, ba), (wb, bb) in zip(a.numpy_layers_, b.numpy_layers_, strict=True)
+    )
 
 
 def _timed(fn, arg) -> float:  # noqa: ANN001

@@ -155,8 +155,13 @@ class Stack:
         self.milvus.start(log_path=self.log_dir / "milvus.log", timeout_s=self.start_timeout_s)
         assert self.milvus.process is not None
         self.children.append(
-            Child("milvus-lite", self.milvus.process, self.milvus.uri, str(s.milvus_data_dir),
-                  self.log_dir / "milvus.log")
+            Child(
+                "milvus-lite",
+                self.milvus.process,
+                self.milvus.uri,
+                str(s.milvus_data_dir),
+                self.log_dir / "milvus.log",
+            )
         )
 
     def _retry_unfinished(self) -> None:

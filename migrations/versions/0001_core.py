@@ -20,10 +20,12 @@ depends_on: str | Sequence[str] | None = None
 
 def _timestamps() -> list[sa.Column]:
     return [
-        sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.func.now(),
-                  nullable=False),
-        sa.Column("updated_at", sa.DateTime(timezone=True), server_default=sa.func.now(),
-                  nullable=False),
+        sa.Column(
+            "created_at", sa.DateTime(timezone=True), server_default=sa.func.now(), nullable=False
+        ),
+        sa.Column(
+            "updated_at", sa.DateTime(timezone=True), server_default=sa.func.now(), nullable=False
+        ),
     ]
 
 
@@ -57,8 +59,9 @@ def upgrade() -> None:
         sa.Column("attempts", sa.Integer(), nullable=False),
         sa.Column("idempotency_key", sa.String(200), nullable=True),
         *_timestamps(),
-        sa.ForeignKeyConstraint(["uav_id"], ["uavs.id"], name=op.f("fk_frames_uav_id_uavs"),
-                                ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["uav_id"], ["uavs.id"], name=op.f("fk_frames_uav_id_uavs"), ondelete="CASCADE"
+        ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_frames")),
         sa.UniqueConstraint("idempotency_key", name=op.f("uq_frames_idempotency_key")),
         sa.UniqueConstraint("uav_id", "index", name="uq_frames_uav_id_index"),
@@ -69,10 +72,12 @@ def upgrade() -> None:
         "pilots",
         sa.Column("round_id", sa.Integer(), nullable=False),
         sa.Column("frame_id", sa.Integer(), nullable=False),
-        sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.func.now(),
-                  nullable=False),
-        sa.ForeignKeyConstraint(["frame_id"], ["frames.id"],
-                                name=op.f("fk_pilots_frame_id_frames"), ondelete="CASCADE"),
+        sa.Column(
+            "created_at", sa.DateTime(timezone=True), server_default=sa.func.now(), nullable=False
+        ),
+        sa.ForeignKeyConstraint(
+            ["frame_id"], ["frames.id"], name=op.f("fk_pilots_frame_id_frames"), ondelete="CASCADE"
+        ),
         sa.PrimaryKeyConstraint("round_id", "frame_id", name=op.f("pk_pilots")),
     )
     op.create_index(op.f("ix_pilots_frame_id"), "pilots", ["frame_id"], unique=False)
@@ -80,10 +85,15 @@ def upgrade() -> None:
         "memories",
         sa.Column("frame_id", sa.Integer(), nullable=False),
         sa.Column("round_id", sa.Integer(), nullable=False),
-        sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.func.now(),
-                  nullable=False),
-        sa.ForeignKeyConstraint(["frame_id"], ["frames.id"],
-                                name=op.f("fk_memories_frame_id_frames"), ondelete="CASCADE"),
+        sa.Column(
+            "created_at", sa.DateTime(timezone=True), server_default=sa.func.now(), nullable=False
+        ),
+        sa.ForeignKeyConstraint(
+            ["frame_id"],
+            ["frames.id"],
+            name=op.f("fk_memories_frame_id_frames"),
+            ondelete="CASCADE",
+        ),
         sa.PrimaryKeyConstraint("frame_id", name=op.f("pk_memories")),
     )
     op.create_index(op.f("ix_memories_round_id"), "memories", ["round_id"], unique=False)

@@ -205,7 +205,9 @@ def ingest_frames(
     shas = validate_frames(items, ctx.settings)
 
     if idempotency_key is not None:
-        keyed = session.scalars(select(Frame).where(Frame.idempotency_key == idempotency_key)).first()
+        keyed = session.scalars(
+            select(Frame).where(Frame.idempotency_key == idempotency_key)
+        ).first()
         if keyed is not None:
             item = items[0]
             diff = _differences(keyed, item.meta, shas[0])
@@ -220,9 +222,7 @@ def ingest_frames(
     existing: dict[int, Frame] = {}
     for start in range(0, len(indexes), 900):
         chunk = indexes[start : start + 900]
-        rows = session.scalars(
-            select(Frame).where(Frame.uav_id == uav_id, Frame.index.in_(chunk))
-        )
+        rows = session.scalars(select(Frame).where(Frame.uav_id == uav_id, Frame.index.in_(chunk)))
         existing.update({f.index: f for f in rows})
     for item, sha in zip(items, shas, strict=True):
         old = existing.get(item.meta.index)
@@ -317,9 +317,7 @@ def _add_membership(
     return need
 
 
-def _memberships(
-    session: Session, ids: Sequence[int]
-) -> tuple[dict[int, int], dict[int, int]]:
+def _memberships(session: Session, ids: Sequence[int]) -> tuple[dict[int, int], dict[int, int]]:
     """``(global round by frame id, latest pilot round by frame id)``."""
     global_round = dict(
         session.execute(select(Memory.frame_id, Memory.round_id).where(Memory.frame_id.in_(ids)))

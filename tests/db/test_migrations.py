@@ -31,11 +31,11 @@ def test_single_head_and_core_is_the_root() -> None:
 
 def test_upgrade_downgrade_upgrade(db_url: str) -> None:
     upgrade(db_url)
-    assert CORE_TABLES <= _tables(db_url)
+    assert _tables(db_url) >= CORE_TABLES
     downgrade(db_url, "base")
     assert _tables(db_url) - {"alembic_version"} == set()
     upgrade(db_url)
-    assert CORE_TABLES <= _tables(db_url)
+    assert _tables(db_url) >= CORE_TABLES
 
 
 def _item_table(diff: object) -> str | None:
@@ -71,10 +71,22 @@ def test_unique_uav_index_is_enforced(db_url: str) -> None:
     engine = make_engine(db_url)
     try:
         with engine.begin() as conn:
-            conn.execute(sa.insert(models.Uav).values(id="u1", platform="multirotor",
-                                                      camera_profile={}))
-        row = dict(uav_id="u1", index=3, time=0.0, x=0, y=0, z=0, roll=0, pitch=0, yaw=0,
-                   status="pending", attempts=0)
+            conn.execute(
+                sa.insert(models.Uav).values(id="u1", platform="multirotor", camera_profile={})
+            )
+        row = dict(
+            uav_id="u1",
+            index=3,
+            time=0.0,
+            x=0,
+            y=0,
+            z=0,
+            roll=0,
+            pitch=0,
+            yaw=0,
+            status="pending",
+            attempts=0,
+        )
         with engine.begin() as conn:
             conn.execute(sa.insert(models.Frame).values(**row))
         try:

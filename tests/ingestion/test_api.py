@@ -181,9 +181,9 @@ def test_batch_pilots_and_search(live: Live) -> None:
     assert _sql_count(live, Memory) == 9 and _sql_count(live, Pilot) == 2
 
     # memory version: max_round=0 hides round 1; uav filter; time window
-    hits = live.client.get(
-        "/memories", params={"q": "fire truck", "max_round": 0, "k": 20}
-    ).json()["hits"]
+    hits = live.client.get("/memories", params={"q": "fire truck", "max_round": 0, "k": 20}).json()[
+        "hits"
+    ]
     assert pilot_ids[0] not in {h["id"] for h in hits} and len(hits) == 8
     hits = live.client.get("/memories", params={"q": "truck", "uav_id": "uav-02"}).json()["hits"]
     assert [h["id"] for h in hits] == [pilot_ids[0]]

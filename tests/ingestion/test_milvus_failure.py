@@ -39,7 +39,9 @@ def test_kill_milvus_mid_batch_then_retry(start_app: Any, tmp_path: Path, milvus
     server.start(log_path=tmp_path / "milvus.log")
     try:
         settings = Settings(
-            data_dir=tmp_path / "data", milvus_uri=server.uri, milvus_collection_prefix=milvus_prefix
+            data_dir=tmp_path / "data",
+            milvus_uri=server.uri,
+            milvus_collection_prefix=milvus_prefix,
         )
         live = start_app(settings)
         assert live.client.post("/uavs", json={"id": "uav-k"}).status_code == 201
@@ -74,9 +76,7 @@ def test_kill_milvus_mid_batch_then_retry(start_app: Any, tmp_path: Path, milvus
         sender.join(timeout=180)
         assert not sender.is_alive()
         assert errors == [], errors  # a Milvus outage is not a client error
-        n_failed_during = sum(
-            f["status"] != "stored" for resp in responses for f in resp["frames"]
-        )
+        n_failed_during = sum(f["status"] != "stored" for resp in responses for f in resp["frames"])
         assert n_failed_during > 0
 
         r = live.client.post("/frames/retry-pending")

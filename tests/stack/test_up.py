@@ -75,8 +75,12 @@ def test_up_serves_ingestion_and_survives_restart(tmp_path: Path) -> None:
             assert client.get("/docs").status_code == 200
             assert "/uavs/{uav_id}/frames" in client.get("/openapi.json").json()["paths"]
             assert client.post("/uavs", json={"id": "uav-07"}).status_code == 201
-            meta = {"index": 4, "time": 12.5, "pose": [100, 50, 40, 0, 0, 0.3],
-                    "caption": "a yellow school bus stopped near the bridge"}
+            meta = {
+                "index": 4,
+                "time": 12.5,
+                "pose": [100, 50, 40, 0, 0, 0.3],
+                "caption": "a yellow school bus stopped near the bridge",
+            }
             r = client.post("/uavs/uav-07/frames", data={"metadata": json.dumps(meta)})
             assert r.status_code == 201, r.text
             frame_id = r.json()["id"]

@@ -1,0 +1,187 @@
+# LAQA at scale: Milvus standalone (+ etcd, MinIO), PostgreSQL, Redis, each LAQA service as its
+# own container (`uvicorn api.<name>:app`), a Celery worker, and a one-shot migration job.
+# The same code as the embedded stack (`laqa up`), pointed at other URLs through LAQA_* vars
+# (see docs/configuration.md).
+#
+#   docker compose up -d --build
+#   curl http://127.0.0.1:8001/healthz            # ingestion; 8002 qa, 8003 allocation, ...
+#
+# Add a VLM / LLM server (vLLM, Ollama, ...) and set LAQA_CAPTION_BACKEND=openai,
+# LAQA_CAPTION_BASE_URL, LAQA_LLM_BACKEND=openai, LAQA_LLM_BASE_URL in x-laqa-env below.
+
+x-laqa-env: &laqa-env
+  LAQA_DATA_DIR: /data
+  LAQA_BLOB_ROOT: /data/blobs
+  LAQA_DATABASE_URL: postgresql+psycopg://laqa:laqa@postgres:5432/laqa
+  LAQA_MILVUS_URI: http://milvus:19530
+  LAQA_MILVUS_COLLECTION_PREFIX: laqa
+  LAQA_BROKER_URL: redis://redis:6379/0
+  LAQA_RESULT_BACKEND: redis://redis:6379/1
+  LAQA_INGESTION_URL: http://ingestion:8000
+  LAQA_GAE_URL: http://gae:8000
+  LAQA_ALLOCATION_URL: http://allocation:8000
+  LAQA_QA_URL: http://qa:8000
+  LAQA_ORCHESTRATOR_URL: http://orchestrator:8000
+  LAQA_CAPTION_BACKEND: provided
+  LAQA_LLM_BACKEND: extractive
+  HF_HUB_OFFLINE: "1"
+
+x-laqa: &laqa
+  image: laqa:latest
+  build:
+    context: .
+    dockerfile_inline: |
+      FROM python:3.11-slim
+      WORKDIR /app
+      COPY . /app
+      RUN pip install --no-cache-dir "torch==2.13.0" --index-url https://download.pytorch.org/whl/cpu \
+       && pip install --no-cache-dir -e ".[postgres,redis]"
+      ENV PYTHONUNBUFFERED=1
+  environment: *laqa-env
+  volumes:
+    - laqa-data:/data
+  restart: unless-stopped
+  depends_on:
+    migrate:
+      condition: service_completed_successfully
+    milvus:
+      condition: service_healthy
+    redis:
+      condition: service_healthy
+
+services:
+  etcd:
+    image: quay.io/coreos/etcd:v3.5.18
+    environment:
+      ETCD_AUTO_COMPACTION_MODE: revision
+      ETCD_AUTO_COMPACTION_RETENTION: "1000"
+      ETCD_QUOTA_BACKEND_BYTES: "4294967296"
+      ETCD_SNAPSHOT_COUNT: "50000"
+    command: >
+      etcd -advertise-client-urls=http://etcd:2379 -listen-client-urls=http://0.0.0.0:2379
+      --data-dir /etcd
+    volumes:
+      - etcd-data:/etcd
+    healthcheck:
+      test: ["CMD", "etcdctl", "endpoint", "health"]
+      interval: 30s
+      timeout: 20s
+      retries: 3
+
+  minio:
+    image: minio/minio:RELEASE.2024-12-18T13-15-44Z
+    environment:
+      MINIO_ACCESS_KEY: minioadmin
+      MINIO_SECRET_KEY: minioadmin
+    command: minio server /minio_data --console-address ":9001"
+    volumes:
+      - minio-data:/minio_data
+    healthcheck:
+      test: ["CMD", "curl", "-f", "http://localhost:9000/minio/health/live"]
+      interval: 30s
+      timeout: 20s
+      retries: 3
+
+  milvus:
+    image: milvusdb/milvus:v2.5.6
+    command: ["milvus", "run", "standalone"]
+    security_opt:
+      - seccomp:unconfined
+    environment:
+      ETCD_ENDPOINTS: etcd:2379
+      MINIO_ADDRESS: minio:9000
+    volumes:
+      - milvus-data:/var/lib/milvus
+    ports:
+      - "19530:19530"
+    healthcheck:
+      test: ["CMD", "curl", "-f", "http://localhost:9091/healthz"]
+      interval: 30s
+      start_period: 90s
+      timeout: 20s
+      retries: 3
+    depends_on:
+      - etcd
+      - minio
+
+  postgres:
+    image: postgres:16
+    environment:
+      POSTGRES_USER: laqa
+      POSTGRES_PASSWORD: laqa
+      POSTGRES_DB: laqa
+    volumes:
+      - pg-data:/var/lib/postgresql/data
+    ports:
+      - "5432:5432"
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U laqa -d laqa"]
+      interval: 5s
+      timeout: 5s
+      retries: 20
+
+  redis:
+    image: redis:7
+    ports:
+      - "6379:6379"
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 5s
+      retries: 20
+
+  migrate:
+    image: laqa:latest
+    build:
+      context: .
+      dockerfile_inline: |
+        FROM python:3.11-slim
+        WORKDIR /app
+        COPY . /app
+        RUN pip install --no-cache-dir "torch==2.13.0" --index-url https://download.pytorch.org/whl/cpu \
+         && pip install --no-cache-dir -e ".[postgres,redis]"
+        ENV PYTHONUNBUFFERED=1
+    environment: *laqa-env
+    command: ["alembic", "upgrade", "head"]
+    restart: "no"
+    depends_on:
+      postgres:
+        condition: service_healthy
+
+  ingestion:
+    <<: *laqa
+    command: ["uvicorn", "api.ingestion:app", "--host", "0.0.0.0", "--port", "8000"]
+    ports: ["8001:8000"]
+
+  qa:
+    <<: *laqa
+    command: ["uvicorn", "api.qa:app", "--host", "0.0.0.0", "--port", "8000"]
+    ports: ["8002:8000"]
+
+  allocation:
+    <<: *laqa
+    command: ["uvicorn", "api.allocation:app", "--host", "0.0.0.0", "--port", "8000"]
+    ports: ["8003:8000"]
+
+  gae:
+    <<: *laqa
+    command: ["uvicorn", "api.gae:app", "--host", "0.0.0.0", "--port", "8000"]
+    ports: ["8004:8000"]
+
+  orchestrator:
+    <<: *laqa
+    command: ["uvicorn", "api.orchestrator:app", "--host", "0.0.0.0", "--port", "8000"]
+    ports: ["8005:8000"]
+
+  worker:
+    <<: *laqa
+    command: ["celery", "-A", "workers.celery_app", "worker", "--loglevel", "INFO", "-B",
+              "--schedule", "/data/celerybeat-schedule"]
+
+volumes:
+  etcd-data:
+  minio-data:
+  milvus-data:
+  pg-data:
+  redis-data:
+  laqa-data:
