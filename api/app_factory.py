@@ -1,19 +1,36 @@
-"""Build a FastAPI app from routers with LAQA's shared behaviour (errors, health, CORS)."""
+"""Build a FastAPI app from routers with LAQA's shared behaviour.
+
+Every service app gets the same cross-cutting pieces here, so no service has to remember them:
+one error shape, ``/healthz`` (liveness), ``/readyz`` (readiness: the dependencies the service
+declares), ``/metrics`` (Prometheus), an ``X-Request-ID`` accepted or generated, echoed and set
+in a contextvar for outgoing calls, and one JSON access-log line per request. See
+``docs/observability.md``.
+"""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from contextlib import AbstractAsyncContextManager
 from typing import Any
 
-from fastapi import APIRouter, FastAPI
+from fastapi import APIRouter, FastAPI, Response
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.routing import APIRoute
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from api.errors import install_error_handlers
+from api.errors import error_responses, install_error_handlers
 from services.config import get_settings
+from services.errors import BackendUnavailable
+from services.observability import metrics as obs_metrics
+from services.observability.context import REQUEST_ID_HEADER, accept_request_id, request_id_var
+from services.observability.logging import configure_logging, log_request
+from services.observability.readiness import ReadinessCheck, run_checks
 
 VERSION = "0.1.0"
+
+# Probes and scrapes are logged at debug level only: they would drown the real traffic.
+QUIET_PATHS = frozenset({"/healthz", "/readyz", "/metrics"})
 
 
 def operation_id(route: APIRoute) -> str:
@@ -22,14 +39,112 @@ def operation_id(route: APIRoute) -> str:
     return f"{tag}-{route.name}"
 
 
+class ObservabilityMiddleware:
+    """Request id, latency histogram by route template, in-flight gauge, one access-log line.
+
+    Pure ASGI (not ``BaseHTTPMiddleware``) so streaming responses and the request-id contextvar
+    behave, and the cost is a few microseconds per request.
+    """
+
+    def __init__(self, app: ASGIApp, service: str) -> None:
+        self.app = app
+        self.service = service
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        incoming = None
+        for key, value in scope.get("headers", ()):
+            if key == b"x-request-id":
+                incoming = value.decode("latin-1")
+                break
+        rid = accept_request_id(incoming)
+        token = request_id_var.set(rid)
+        status = 500
+        start = time.perf_counter()
+        in_flight = obs_metrics.HTTP_IN_FLIGHT.labels(self.service)
+        in_flight.inc()
+
+        async def send_with_id(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+                headers = [
+                    (k, v) for k, v in message.get("headers", []) if k.lower() != b"x-request-id"
+                ]
+                headers.append((b"x-request-id", rid.encode("latin-1")))
+                message = {**message, "headers": headers}
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        finally:
+            duration_s = time.perf_counter() - start
+            in_flight.dec()
+            route = scope.get("route")
+            template = getattr(route, "path", None)
+            method = scope.get("method", "GET")
+            obs_metrics.observe_request(
+                service=self.service,
+                method=method,
+                route=template,
+                status=status,
+                duration_s=duration_s,
+            )
+            path = scope.get("path", "")
+            client = scope.get("client")
+            log_request(
+                method=method,
+                path=path,
+                status=status,
+                latency_ms=duration_s * 1000.0,
+                request_id=rid,
+                route=template,
+                query=scope.get("query_string", b"").decode("latin-1"),
+                client=f"{client[0]}:{client[1]}" if client else None,
+                service=self.service,
+                quiet=path in QUIET_PATHS and status < 500,
+            )
+            request_id_var.reset(token)
+
+
+def _memory_stores() -> list[Any]:
+    """The Milvus stores this process already opened (none: the memory collector stays quiet)."""
+    try:
+        from api import deps
+    except Exception:  # noqa: BLE001 - a partial checkout without deps: no memory metrics
+        return []
+    return list(deps._stores.values())
+
+
+def _install_collectors() -> None:
+    obs_metrics.install_collectors(
+        [
+            obs_metrics.JobsTableCollector(lambda: get_settings().database_url),
+            obs_metrics.MemorySizeCollector(_memory_stores),
+        ]
+    )
+
+
 def create_app(
     title: str,
     routers: Sequence[APIRouter],
     *,
     description: str = "",
     lifespan: Callable[[FastAPI], AbstractAsyncContextManager[Any]] | None = None,
+    readiness_checks: Sequence[ReadinessCheck] | None = None,
+    metrics: bool = True,
 ) -> FastAPI:
-    """One service app: the given routers plus ``/healthz`` and one error shape everywhere."""
+    """One service app: the routers plus health, readiness, metrics, request ids and one error
+    shape everywhere.
+
+    ``readiness_checks`` are callables returning ``(name, ok, detail)`` (ready-made ones in
+    ``services.observability.readiness``); ``/readyz`` answers 503 naming every failing one.
+    A router that defines its own ``/readyz`` keeps it (it is matched first and this one is not
+    added). ``metrics=False`` leaves out ``/metrics`` (the middleware still records).
+    """
+    configure_logging()
     app = FastAPI(
         title=title,
         version=VERSION,
@@ -43,6 +158,8 @@ def create_app(
         app.add_middleware(
             CORSMiddleware, allow_origins=origins, allow_methods=["*"], allow_headers=["*"]
         )
+    # Added last, so it is the outermost user middleware: it times CORS and everything inside.
+    app.add_middleware(ObservabilityMiddleware, service=title)
 
     health = APIRouter(tags=["health"])
 
@@ -53,4 +170,34 @@ def create_app(
     app.include_router(health)
     for router in routers:
         app.include_router(router)
+
+    if not any(getattr(r, "path", None) == "/readyz" for r in app.router.routes):
+        checks = list(readiness_checks or ())
+        ready = APIRouter(tags=["health"])
+
+        @ready.get(
+            "/readyz",
+            summary="Readiness probe: every declared dependency answers",
+            responses=error_responses(503),
+        )
+        def readyz() -> dict[str, Any]:
+            results = run_checks(checks)
+            failing = [r for r in results if not r["ok"]]
+            if failing:
+                raise BackendUnavailable(
+                    "not ready: " + "; ".join(f"{r['name']}: {r['detail']}" for r in failing),
+                    details={"checks": results},
+                )
+            return {"status": "ready", "checks": results}
+
+        app.include_router(ready)
+
+    if metrics:
+        _install_collectors()
+
+        @app.get("/metrics", include_in_schema=False)
+        def prometheus_metrics() -> Response:
+            body, content_type = obs_metrics.render_latest()
+            return Response(content=body, media_type=content_type)
+
     return app

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -34,14 +35,23 @@ def _body(code: str, message: str, details: Any = None) -> dict[str, Any]:
     return {"error": {"code": code, "message": message, "details": details}}
 
 
+def _jsonable_input(value: Any) -> Any:
+    """Echo the offending input only as plain JSON: NaN/inf and containers become their repr."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return repr(value)
+    if isinstance(value, (str, int, float, bool, type(None))):
+        return value
+    return repr(value)[:200]
+
+
 def _jsonable_errors(errors: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for err in errors:
         err = dict(err)
         err.pop("ctx", None)
         err.pop("url", None)
-        if "input" in err and not isinstance(err["input"], (str, int, float, bool, type(None))):
-            err["input"] = repr(err["input"])[:200]
+        if "input" in err:
+            err["input"] = _jsonable_input(err["input"])
         out.append(err)
     return out
 
@@ -61,7 +71,8 @@ def install_error_handlers(app: FastAPI) -> None:
         errors = _jsonable_errors(list(exc.errors()))
         first = errors[0] if errors else {}
         where = ".".join(str(p) for p in first.get("loc", ()) if p != "body")
-        message = f"{where}: {first.get('msg', 'invalid input')}" if where else "invalid input"
+        msg = first.get("msg", "invalid input")
+        message = f"{where}: {msg}" if where else msg
         return JSONResponse(_body("validation_error", message, errors), status_code=422)
 
     @app.exception_handler(StarletteHTTPException)

@@ -99,29 +99,41 @@ def speed_table(progress: Progress, seed: int, n_inst: int) -> str:
     lines = [
         "### Speed (median wall time on this machine)",
         "",
-        "| what | K | median (ms) | target (ms) | runs |",
-        "|---|---|---|---|---|",
+        "CPU time (all threads of this process) is shown too: on a loaded machine it is the "
+        "better estimate of the wall time on an idle one.",
+        "",
+        "| what | K | median wall (ms) | median CPU (ms) | target (ms) | runs |",
+        "|---|---|---|---|---|---|",
     ]
     rng = np.random.default_rng(seed)
     targets = {10: 10, 100: 200, 200: 500}
     task = progress.add_task("speed", total=sum(max(5, n_inst // (1 + k // 50)) for k in targets))
     for k, target in targets.items():
         runs = max(5, n_inst // (1 + k // 50))
-        times = []
+        times, cpu = [], []
         for _ in range(runs):
             inst = town04_instance(k, rng)
+            c0 = time.process_time()
             times.append(solve(inst, "pso").solve_time_s)
+            cpu.append(time.process_time() - c0)
             progress.advance(task)
-        lines.append(f"| pso | {k} | {np.median(times) * 1e3:.1f} | {target} | {runs} |")
+        lines.append(
+            f"| pso | {k} | {np.median(times) * 1e3:.1f} | {np.median(cpu) * 1e3:.1f} | "
+            f"{target} | {runs} |"
+        )
     k = 100_000
     a, lam = rng.uniform(0, 1, k), rng.uniform(0.1, 0.5, k)
     h = 10 ** rng.uniform(-10, -7.5, k)
-    times = []
+    times, cpu = [], []
     for _ in range(20):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         capped_water_filling(a, lam, h, noise_power_w=1e-10, p_max_w=0.1, p_sum_w=0.3)
         times.append(time.perf_counter() - t0)
-    lines.append(f"| water-filling law | {k} | {np.median(times) * 1e3:.1f} | 50 | 20 |")
+        cpu.append(time.process_time() - c0)
+    lines.append(
+        f"| water-filling law | {k} | {np.median(times) * 1e3:.1f} | "
+        f"{np.median(cpu) * 1e3:.1f} | 50 | 20 |"
+    )
     return "\n".join(lines)
 
 
@@ -131,6 +143,7 @@ def main() -> None:
     ap.add_argument("--ks", type=int, nargs="+", default=[5, 10, 15, 20])
     ap.add_argument("--receiver", choices=["mrc", "irc"], default="mrc")
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--speed-only", action="store_true", help="Skip the quality tables.")
     args = ap.parse_args()
     console = Console(stderr=True)
     load = os.getloadavg()
@@ -148,7 +161,7 @@ def main() -> None:
         TimeElapsedColumn(),
         console=console,
     ) as progress:
-        for qom in ("uniform", "grid"):
+        for qom in () if args.speed_only else ("uniform", "grid"):
             table, _ = quality_table(
                 args.ks, args.instances, qom, args.receiver, progress, args.seed
             )
@@ -157,7 +170,8 @@ def main() -> None:
     text = "\n".join(parts) + "\n"
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    out = RESULTS / f"allocation_solvers_{args.receiver}.md"
+    suffix = "speed" if args.speed_only else args.receiver
+    out = RESULTS / f"allocation_solvers_{suffix}.md"
     out.write_text(text)
     console.print(f"written {out}")
 

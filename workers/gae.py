@@ -199,6 +199,10 @@ def _reaper_loop(interval_s: float) -> None:
 
 def _warm_up() -> None:
     try:
+        import torch
+
+        # one query embedding at a time: extra intra-op threads only contend for the cores
+        torch.set_num_threads(int(os.environ.get("LAQA_TORCH_THREADS", "1")))
         backends(get_settings())
     except Exception:  # the first task will report it properly
         log.exception("warm-up of the embedder / Milvus store failed")

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from services.allocation.feasibility import is_feasible
-from services.allocation.learned.dqn import SHIPPED_WEIGHTS, DQNSolver, SelectionEnv
+from services.allocation.feasibility import is_feasible, min_power
+from services.allocation.learned.dqn import N_INPUT, SHIPPED_WEIGHTS, DQNSolver, SelectionEnv
 from services.allocation.learned.instances import random_instance, random_instances
 from services.allocation.solvers import solve
 from services.errors import InvalidInput
@@ -16,11 +16,17 @@ from services.errors import InvalidInput
 
 def test_mask_admits_exactly_the_feasible_additions() -> None:
     rng = np.random.default_rng(11)
-    for _ in range(15):
+    for _ in range(8):
         inst = random_instance(rng, int(rng.integers(2, 16)), p_sum_w=float(rng.choice([0.1, 0.3])))
         env = SelectionEnv(inst, 20)
         while True:
             idx, x, outs = env.candidates()
+            assert x.shape == (idx.size, N_INPUT)
+            for i, p in zip(idx, outs, strict=True):  # powers are the exact minimal powers
+                trial = np.zeros(inst.k, dtype=bool)
+                trial[[*env.members, i]] = True
+                ref = min_power(inst, trial)[[*env.members, i]]
+                np.testing.assert_allclose(p, ref, rtol=1e-7)
             for i in range(inst.k):
                 if i in env.members:
                     continue
@@ -31,7 +37,6 @@ def test_mask_admits_exactly_the_feasible_additions() -> None:
                 break
             a = int(rng.integers(idx.size))
             env.add(int(idx[a]), outs[a])
-            assert x.shape == (idx.size, 20) or x.shape[0] == idx.size
 
 
 @pytest.fixture(scope="module")

@@ -137,7 +137,7 @@ def test_decoder_is_never_infeasible_and_is_maximal(seed, k, p_sum_w, data) -> N
     assert is_feasible(inst, dec.selected)
     p_ref = min_power(inst, dec.selected)
     np.testing.assert_allclose(dec.power_w, p_ref, rtol=1e-7, atol=1e-15)
-    for i in np.flatnonzero(~dec.selected):  # maximal: no left-out UAV still fits
+    for i in np.flatnonzero(~dec.selected & (inst.weights > 0)):  # maximal: nothing else fits
         trial = dec.selected.copy()
         trial[i] = True
         assert not is_feasible(inst, trial)
@@ -192,3 +192,15 @@ def test_empty_fleet() -> None:
     inst = random_instances(1, 3, 1)[0].subset(np.zeros(3, dtype=bool))
     dec = solve(inst, "l2m")
     assert dec.feasible and dec.selected.shape == (0,)
+
+
+def test_decoder_option_of_the_registry_entry() -> None:
+    inst = random_instances(8, 10, 1)[0]
+    for name in ("best", "expected", "proba"):
+        dec = solve(inst, "l2m", decoder=name)
+        assert dec.feasible and dec.diagnostics["decoder"] == name
+    best = solve(inst, "l2m").objective
+    assert best >= solve(inst, "l2m", decoder="proba").objective
+    assert best >= solve(inst, "l2m", decoder="expected").objective
+    with pytest.raises(InvalidInput, match="options.decoder"):
+        solve(inst, "l2m", decoder="magic")

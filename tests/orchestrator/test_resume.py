@@ -32,27 +32,24 @@ from services.orchestrator.models import RoundUav
 REPO = Path(__file__).resolve().parents[2]
 FRAMES = 40
 CRASH_POINTS = [
+    # each driver runs forward from wherever the last one died, up to its own crash point
     "work:created",  # pilots sent, transition not recorded
-    "after:pilots_received",
-    "work:pilots_received",  # exam job finished, QoM not recorded as a transition
-    "work:exams_done",  # allocated, transition not recorded
-    "after:uploads_requested",
-    "upload_batch:1",  # mid-upload
-    "upload_batch:2",
-    "work:uploads_requested",  # all uploaded, transition not recorded
+    "after:pilots_received",  # killed right after a commit
+    "work:pilots_received",  # exam job finished, not recorded
+    "work:exams_done",  # allocated, not recorded
+    "work:allocated",
+    "upload_batch:1",  # mid-upload (each new driver's first batch)
+    "upload_batch:1",
+    "work:uploads_requested",  # all uploaded, not recorded
     "work:uploads_ingested",
     "work:memory_merged",
 ]
 
 
-def _state_at_start(point: str) -> str:
-    """The state the round must be in for a fresh driver to reach ``point``."""
+def _target_state(point: str) -> str:
+    """The state a driver is in when it reaches ``point``."""
     kind, _, name = point.partition(":")
-    if kind == "work":
-        return name
-    if kind == "after":
-        return rounds.STATES[rounds.STATES.index(name) - 1]
-    return "uploads_requested"
+    return name if kind in ("work", "after") else "uploads_requested"
 
 
 @pytest.fixture(scope="module")
@@ -103,16 +100,16 @@ def test_round_resumes_after_kill_9_at_every_step(live: tuple) -> None:
     rid = httpx.post(f"{clients.ingestion.base_url}/rounds", json=body, timeout=30).json()["id"]
     engine = make_engine(settings.database_url)
 
+    kills = 0
     for point in CRASH_POINTS:
         with session_scope(engine) as s:
             state = rounds.load(s, rid)[0].state
-        want = _state_at_start(point)
-        if state != want:
-            # e.g. a second upload batch when the first one finished the uploads: already past
-            assert rounds.STATES.index(state) > rounds.STATES.index(want), (point, state)
-            continue
+        if rounds.STATES.index(state) > rounds.STATES.index(_target_state(point)):
+            continue  # already past it (e.g. no upload batch left to interrupt)
         proc = _drive(settings, rid, point)
         assert proc.returncode == -9, (point, proc.returncode, proc.stderr[-2000:])
+        kills += 1
+    assert kills >= 8
 
     proc = _drive(settings, rid, None)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -144,7 +144,8 @@ def decode(
     w = instance.weights
     best_sel, best_p, best_val, best_n = None, None, -1.0, 0
     for n, order in enumerate(orders):
-        sel, p = greedy_admit(instance, order)
+        # a zero-weight UAV adds nothing and would only spend power and cause interference
+        sel, p = greedy_admit(instance, [i for i in order if w[i] > 0])
         val = float(w[sel].sum())
         if val > best_val:
             best_sel, best_p, best_val, best_n = sel, p, val, n
@@ -513,8 +514,19 @@ def shipped_model() -> L2MSolver:
 
 @register("l2m")
 def solve_l2m(instance: Instance, options: Options) -> Decision:
-    """L2M with the shipped K = 10 weights; always feasible (exact-test decoder)."""
+    """L2M with the shipped K = 10 weights; always feasible (exact-test decoder).
+
+    Option ``decoder`` ("best" default, "expected", or "proba" for the paper's order).
+    """
+    decoder = options.get("decoder", "best")
+    if decoder not in DECODERS:
+        raise InvalidInput(
+            f"options.decoder: must be one of {DECODERS}, got {decoder!r}",
+            details={"field": "decoder"},
+        )
     model = shipped_model()
     if instance.k == 0:
         return make_decision(instance, np.zeros(0, dtype=bool), np.zeros(0))
-    return model.predict(instance)
+    proba = model.predict_proba(instance)
+    orders = decoder_orders(proba, instance.weights, decoder)
+    return decode(instance, proba, orders=orders, model="l2m", decoder=decoder)

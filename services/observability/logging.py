@@ -1,0 +1,181 @@
+"""Structured JSON logs: one object per line, the request id on every line, secrets redacted.
+
+Every LAQA logger lives under ``laqa`` (``laqa.access`` gets one line per HTTP request). Logs are
+JSON by default so a collector (Loki, ELK, CloudWatch) can index ``request_id`` and ``status``
+without parsing; ``LAQA_LOG_FORMAT=text`` gives a human format for a terminal. Redaction is done
+in the formatter, so a secret passed by mistake in a message or an extra field never reaches the
+sink, whatever code logged it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import sys
+from datetime import UTC, datetime
+from typing import Any, TextIO
+
+from services.observability.context import current_request_id
+
+ROOT_LOGGER = "laqa"
+ACCESS_LOGGER = "laqa.access"
+REDACTED = "[REDACTED]"
+
+# Keys whose values are credentials wherever they appear (headers, query params, extras).
+_SECRET_KEY = re.compile(
+    r"(authorization|api[-_]?key|x-api-key|token|secret|password|passwd|cookie|credential)",
+    re.IGNORECASE,
+)
+# Credentials embedded in free text: "Bearer abc", "api_key=abc", "token: abc", URL passwords.
+_SECRET_TEXT = [
+    (re.compile(r"(?i)\b(bearer|basic)\s+[A-Za-z0-9._~+/=-]+"), r"\1 " + REDACTED),
+    (
+        re.compile(
+            r"(?i)\b(api[-_]?key|access[-_]?token|token|secret|password|passwd)"
+            r"(\s*[=:]\s*)([^\s&,;\"']+)"
+        ),
+        r"\1\2" + REDACTED,
+    ),
+    (re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://[^:/\s@]+:)[^@\s/]+@"), r"\1" + REDACTED + "@"),
+]
+# LogRecord attributes that are not user extras.
+_RECORD_FIELDS = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {
+    "message",
+    "asctime",
+    "taskName",
+}
+
+
+def is_secret_key(key: str) -> bool:
+    return bool(_SECRET_KEY.search(key))
+
+
+def redact_text(text: str) -> str:
+    """``text`` with bearer tokens, ``key=value`` credentials and URL passwords masked."""
+    for pattern, repl in _SECRET_TEXT:
+        text = pattern.sub(repl, text)
+    return text
+
+
+def redact(value: Any, key: str = "") -> Any:
+    """A copy of ``value`` (dicts, lists, strings) with every credential masked."""
+    if key and is_secret_key(key):
+        return REDACTED
+    if isinstance(value, dict):
+        return {k: redact(v, str(k)) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [redact(v) for v in value]
+    if isinstance(value, str):
+        return redact_text(value)
+    return value
+
+
+def redact_query(query: str) -> str:
+    """A URL query string with the values of credential-named parameters masked."""
+    if not query:
+        return ""
+    parts = []
+    for pair in query.split("&"):
+        name, sep, _ = pair.partition("=")
+        parts.append(f"{name}{sep}{REDACTED}" if sep and is_secret_key(name) else pair)
+    return redact_text("&".join(parts))
+
+
+class JsonFormatter(logging.Formatter):
+    """One JSON object per record: ts, level, logger, message, request_id, then the extras."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        out: dict[str, Any] = {
+            "ts": datetime.fromtimestamp(record.created, UTC).isoformat(timespec="milliseconds"),
+            "level": record.levelname.lower(),
+            "logger": record.name,
+            "message": redact_text(record.getMessage()),
+        }
+        rid = getattr(record, "request_id", None) or current_request_id()
+        if rid:
+            out["request_id"] = rid
+        for key, value in vars(record).items():
+            if key not in _RECORD_FIELDS and key not in out and not key.startswith("_"):
+                out[key] = redact(value, key)
+        if record.exc_info:
+            out["exc_info"] = redact_text(self.formatException(record.exc_info))
+        return json.dumps(out, default=str, ensure_ascii=False)
+
+
+class TextFormatter(logging.Formatter):
+    """The same content for a terminal: ``time level logger [rid] message k=v ...``."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        rid = getattr(record, "request_id", None) or current_request_id() or "-"
+        extras = " ".join(
+            f"{k}={redact(v, k)}"
+            for k, v in vars(record).items()
+            if k not in _RECORD_FIELDS and k != "request_id" and not k.startswith("_")
+        )
+        ts = datetime.fromtimestamp(record.created, UTC).strftime("%H:%M:%S.%f")[:-3]
+        line = f"{ts} {record.levelname:<7} {record.name} [{rid}] {redact_text(record.getMessage())}"
+        return f"{line} {extras}".rstrip()
+
+
+def configure_logging(
+    *, level: str | None = None, fmt: str | None = None, stream: TextIO | None = None
+) -> logging.Logger:
+    """Give the ``laqa`` logger one handler (JSON unless ``LAQA_LOG_FORMAT=text``); idempotent.
+
+    Only the ``laqa`` tree is touched (it does not propagate to the root logger, so lines are not
+    printed twice under uvicorn), never the application's root logging.
+    """
+    logger = logging.getLogger(ROOT_LOGGER)
+    level = (level or os.environ.get("LAQA_LOG_LEVEL") or "INFO").upper()
+    fmt = (fmt or os.environ.get("LAQA_LOG_FORMAT") or "json").lower()
+    formatter: logging.Formatter = TextFormatter() if fmt == "text" else JsonFormatter()
+    handler = next((h for h in logger.handlers if getattr(h, "_laqa", False)), None)
+    if handler is None or stream is not None:
+        if handler is not None:
+            logger.removeHandler(handler)
+        handler = logging.StreamHandler(stream or sys.stderr)
+        handler._laqa = True  # type: ignore[attr-defined]
+        logger.addHandler(handler)
+    handler.setFormatter(formatter)
+    logger.setLevel(level)
+    logger.propagate = False
+    return logger
+
+
+def log_request(
+    *,
+    method: str,
+    path: str,
+    status: int,
+    latency_ms: float,
+    request_id: str,
+    route: str | None = None,
+    query: str = "",
+    client: str | None = None,
+    service: str | None = None,
+    quiet: bool = False,
+) -> None:
+    """The one access line per request: error level for 5xx (alerts key on it), debug level
+    for ``quiet`` ones (probes, scrapes), info otherwise."""
+    level = logging.ERROR if status >= 500 else logging.DEBUG if quiet else logging.INFO
+    logging.getLogger(ACCESS_LOGGER).log(
+        level,
+        "%s %s %d %.1fms",
+        method,
+        path,
+        status,
+        latency_ms,
+        extra={
+            "method": method,
+            "path": path,
+            "route": route,
+            "query": redact_query(query),
+            "status": status,
+            "latency_ms": round(latency_ms, 3),
+            "request_id": request_id,
+            "client": client,
+            "service": service,
+        },
+    )
