@@ -95,7 +95,7 @@ def test_validation_refuses_before_writing(ctx: service.IngestContext) -> None:
             [_item(0, None)],
             "caption is required",
         ),
-        (ctx, [_item(0, None, "x" * 5000)], "longer than"),
+        (ctx, [_item(0, None, "é" * 3000)], "longer than"),
     ]
     for c, items, word in bad:
         with session_scope(engine) as session, pytest.raises(InvalidInput, match=word):
