@@ -109,6 +109,19 @@ class ObservabilityMiddleware:
             request_id_var.reset(token)
 
 
+def _has_path(app: FastAPI, path: str) -> bool:
+    """Whether any route (also inside routers FastAPI includes lazily) serves ``path``."""
+    stack: list[Any] = list(app.router.routes)
+    while stack:
+        route = stack.pop()
+        if getattr(route, "path", None) == path:
+            return True
+        original = getattr(route, "original_router", None)  # FastAPI's _IncludedRouter
+        if original is not None:
+            stack.extend(original.routes)
+    return False
+
+
 def _memory_stores() -> list[Any]:
     """The Milvus stores this process already opened (none: the memory collector stays quiet)."""
     try:
@@ -171,7 +184,7 @@ def create_app(
     for router in routers:
         app.include_router(router)
 
-    if not any(getattr(r, "path", None) == "/readyz" for r in app.router.routes):
+    if not _has_path(app, "/readyz"):
         checks = list(readiness_checks or ())
         ready = APIRouter(tags=["health"])
 

@@ -100,7 +100,7 @@ def captioner_for(settings: Settings) -> Any:
         settings.caption_transformers_model,
     )
     if key not in _captioners:
-        from services.captioning import get_captioner
+        from services.captioning.factory import get_captioner
 
         _captioners[key] = get_captioner(settings)
     return _captioners[key]

@@ -2,8 +2,8 @@
 
 Starts a real Milvus Lite server and a real ``uvicorn api.ingestion:app`` subprocess on free
 ports with a temporary data directory, posts N frames with provided captions in batches, and
-measures ``Embedder.encode`` on the same captions in this process (before and after the HTTP
-run; the mean is the baseline). Target: HTTP frames/s >= 0.7 x raw embedding frames/s.
+measures ``Embedder.encode`` on the same captions in this process, batch by batch interleaved
+with the HTTP posts (so a shared machine's load changes hit both measurements alike). Target: HTTP frames/s >= 0.7 x raw embedding frames/s.
 
     python benchmarks/ingest_throughput.py --frames 2000 --batch 250 [--plot out.png]
 """
@@ -90,14 +90,6 @@ def frames(texts: list[str], start: int) -> list[dict]:
     ]
 
 
-def raw_embed_fps(embedder: Embedder, texts: list[str], batch: int) -> float:
-    """Frames/s of encoding ``texts`` in the same batches the HTTP run uses."""
-    t0 = time.perf_counter()
-    for s in range(0, len(texts), batch):
-        embedder.encode(texts[s : s + batch])
-    return len(texts) / (time.perf_counter() - t0)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=2000)
@@ -146,28 +138,36 @@ def main() -> None:
             wait_http(f"{url}/healthz", timeout_s=180, process=api)
             embedder = Embedder(settings.embedding_model, batch_size=settings.embedding_batch_size)
             embedder.encode(texts[:64])  # warm-up
-            raw1 = raw_embed_fps(embedder, texts, args.batch)
-
+            raw_s = http_s = 0.0
             with httpx.Client(base_url=url, timeout=300) as client:
                 client.post("/uavs", json={"id": "warmup"}).raise_for_status()
                 client.post("/uavs", json={"id": "bench"}).raise_for_status()
                 # warm-up: model load, collection creation, first SQL writes
                 warm = {"frames": frames(captions(64, seed=1), 0)}
                 client.post("/uavs/warmup/frames/batch", json=warm).raise_for_status()
-                t0 = time.perf_counter()
+                # Interleaved per batch, so load changes on a shared machine hit both alike.
                 with Progress(console=console, transient=True) as progress:
-                    task = progress.add_task("HTTP batches", total=args.frames)
+                    task = progress.add_task("batches (raw, then HTTP)", total=args.frames)
                     for s in range(0, args.frames, args.batch):
-                        body = {"frames": frames(texts[s : s + args.batch], s)}
+                        chunk = texts[s : s + args.batch]
+                        t0 = time.perf_counter()
+                        embedder.encode(chunk)
+                        raw_s += time.perf_counter() - t0
+                        body = {"frames": frames(chunk, s)}
+                        t0 = time.perf_counter()
                         r = client.post("/uavs/bench/frames/batch", json=body)
                         r.raise_for_status()
+                        http_s += time.perf_counter() - t0
                         bad = [f for f in r.json()["frames"] if f["status"] != "stored"]
                         if bad:
                             raise SystemExit(f"frames not stored: {bad[:3]}")
-                        progress.advance(task, len(body["frames"]))
-                http_s = time.perf_counter() - t0
-                stored = len(client.get("/uavs/bench/frames", params={"limit": 1000}).json())
-            raw2 = raw_embed_fps(embedder, texts, args.batch)
+                        progress.advance(task, len(chunk))
+                stored = sum(
+                    len(
+                        client.get("/uavs/bench/frames", params={"offset": o, "limit": 1000}).json()
+                    )
+                    for o in range(0, args.frames, 1000)
+                )
         finally:
             api.terminate()
             api.wait(timeout=30)
@@ -175,17 +175,18 @@ def main() -> None:
             milvus.stop()
 
     http_fps = args.frames / http_s
-    raw_fps = 0.5 * (raw1 + raw2)
+    raw_fps = args.frames / raw_s
     ratio = http_fps / raw_fps
     table = Table(title=f"ingestion throughput: {args.frames} frames, batches of {args.batch}")
     for col in ("measure", "frames/s"):
         table.add_column(col)
-    table.add_row("raw Embedder.encode (mean of before/after)", f"{raw_fps:.1f}")
-    table.add_row("  before / after", f"{raw1:.1f} / {raw2:.1f}")
+    table.add_row("raw Embedder.encode, same batches", f"{raw_fps:.1f}")
     table.add_row("HTTP batch ingestion (SQL + blobs + embed + Milvus)", f"{http_fps:.1f}")
     table.add_row("ratio HTTP / raw (target >= 0.70)", f"{ratio:.3f}")
     console.print(table)
-    console.print(f"load average: {os.getloadavg()}; first page listed {stored} frames")
+    console.print(f"load average: {os.getloadavg()}; frames listed back: {stored}")
+    if stored != args.frames:
+        raise SystemExit(f"{stored} frames stored, {args.frames} sent")
     print(f"raw_fps={raw_fps:.1f} http_fps={http_fps:.1f} ratio={ratio:.3f}")
     if args.plot is not None:
         import matplotlib

@@ -63,8 +63,13 @@ def up(
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     stack = Stack(settings, service=service, worker=worker)
     try:
-        with console.status(f"starting the LAQA stack ({service}) in {settings.data_dir} …"):
-            stack.start()
+        try:
+            with console.status(f"starting the LAQA stack ({service}) in {settings.data_dir} …"):
+                stack.start()
+        except (RuntimeError, TimeoutError) as exc:
+            console.print(f"[red]the stack did not start: {exc}[/red]")
+            console.print(f"logs: {stack.log_dir}")
+            raise typer.Exit(code=1) from exc
         table = Table(title=f"LAQA stack ({service}) — Ctrl-C to stop")
         for col in ("component", "pid", "where", "note"):
             table.add_column(col)

@@ -132,7 +132,10 @@ class Stack:
 
             upgrade(self.settings.database_url)
             if self.service in ("all", "ingestion"):
-                self._retry_unfinished()
+                try:
+                    self._retry_unfinished()
+                except Exception as exc:  # noqa: BLE001 - the API's retry endpoint remains
+                    self.notes.append(f"retry of unfinished frames failed: {exc}")
             if self.service != "worker":
                 self._start_api()
             if self.service == "worker" or (self.service == "all" and self.worker):

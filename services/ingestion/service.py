@@ -337,7 +337,11 @@ def _memberships(session: Session, ids: Sequence[int]) -> tuple[dict[int, int], 
 
 
 def _caption_missing(ctx: IngestContext, frames: Sequence[Frame]) -> dict[int, str]:
-    """Caption frames that came without one; returns ``{frame id: error}`` for failures."""
+    """Caption frames that came without one; returns ``{frame id: error}`` for failures.
+
+    A failure is recorded on the frame (``failed`` + the backend's reason) and retried later by
+    :func:`retry_pending`, never dropped.
+    """
     errors: dict[int, str] = {}
     for f in frames:
         if f.caption is not None:
@@ -347,24 +351,27 @@ def _caption_missing(ctx: IngestContext, frames: Sequence[Frame]) -> dict[int, s
             continue
         try:
             image = ctx.blobs.get(f.image_sha256)
-            text = _run_captioner(ctx.captioner, image)
+            text, source = _run_captioner(ctx.captioner, image)
         except Exception as exc:  # noqa: BLE001 - any backend failure is recorded per frame
-            errors[f.id] = f"caption: {type(exc).__name__}: {exc}"
+            reason = getattr(exc, "reason", None)
+            msg = exc.message if isinstance(exc, AppError) else str(exc)
+            errors[f.id] = f"caption{f' ({reason})' if reason else ''}: {msg}"
             continue
-        text = text.strip()
+        text = " ".join(text.split())
         if not text:
             errors[f.id] = "caption: the captioner returned an empty caption"
             continue
-        encoded = text.encode("utf-8")[:MAX_CAPTION_BYTES]
-        f.caption = encoded.decode("utf-8", errors="ignore")
-        f.caption_source = getattr(ctx.captioner, "name", None) or ctx.settings.caption_backend
+        f.caption = text.encode("utf-8")[:MAX_CAPTION_BYTES].decode("utf-8", errors="ignore")
+        f.caption_source = source
     return errors
 
 
-def _run_captioner(captioner: Any, image: bytes) -> str:
-    """Call the captioning backend (``Captioner.caption(image_bytes) -> str`` or a result)."""
+def _run_captioner(captioner: Any, image: bytes) -> tuple[str, str]:
+    """``(text, source)`` from a ``services.captioning`` Captioner (a ``CaptionResult``)."""
     out = captioner.caption(image)
-    return out if isinstance(out, str) else str(getattr(out, "caption", getattr(out, "text", out)))
+    if isinstance(out, str):
+        return out, str(getattr(captioner, "name", "captioner"))
+    return str(out.text), str(getattr(out, "source", None) or getattr(captioner, "name", ""))
 
 
 def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> RetryReport:

@@ -89,7 +89,7 @@ class LLMBackend(Protocol):
 
     def complete_text(
         self,
-        messages: Sequence[Message],
+        messages: str | Sequence[Message],
         *,
         max_tokens: int = 512,
         temperature: float = 0.0,
@@ -97,17 +97,22 @@ class LLMBackend(Protocol):
 
     def complete_json(
         self,
-        messages: Sequence[Message],
-        *,
+        messages: str | Sequence[Message],
         schema: dict[str, Any],
-        name: str,
+        *,
+        name: str = "reply",
         max_tokens: int = 512,
         temperature: float = 0.0,
     ) -> dict[str, Any]: ...
 
 
-def check_messages(messages: Sequence[Message]) -> list[Message]:
-    """Copy and validate chat messages (role and string content), naming the bad one."""
+def check_messages(messages: str | Sequence[Message]) -> list[Message]:
+    """Copy and validate chat messages (role and content), naming the bad one.
+
+    A plain string is taken as one user message.
+    """
+    if isinstance(messages, str):
+        messages = [{"role": "user", "content": messages}] if messages.strip() else []
     if not messages:
         raise InvalidInput("messages must not be empty", details={"field": "messages"})
     out = []

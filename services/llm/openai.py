@@ -154,7 +154,7 @@ class OpenAIBackend:
     # --- the interface ---------------------------------------------------------------------
     def complete_text(
         self,
-        messages: Sequence[Message],
+        messages: str | Sequence[Message],
         *,
         max_tokens: int = 512,
         temperature: float = 0.0,
@@ -165,10 +165,10 @@ class OpenAIBackend:
 
     def complete_json(
         self,
-        messages: Sequence[Message],
-        *,
+        messages: str | Sequence[Message],
         schema: dict[str, Any],
-        name: str,
+        *,
+        name: str = "reply",
         max_tokens: int = 512,
         temperature: float = 0.0,
     ) -> dict[str, Any]:

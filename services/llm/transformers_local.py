@@ -164,7 +164,7 @@ class TransformersBackend:
 
     def complete_text(
         self,
-        messages: Sequence[Message],
+        messages: str | Sequence[Message],
         *,
         max_tokens: int = 512,
         temperature: float = 0.0,
@@ -174,10 +174,10 @@ class TransformersBackend:
 
     def complete_json(
         self,
-        messages: Sequence[Message],
-        *,
+        messages: str | Sequence[Message],
         schema: dict[str, Any],
-        name: str,
+        *,
+        name: str = "reply",
         max_tokens: int = 512,
         temperature: float = 0.0,
     ) -> dict[str, Any]:

@@ -124,6 +124,9 @@ def configure_logging(
 ) -> logging.Logger:
     """Give the ``laqa`` logger one handler (JSON unless ``LAQA_LOG_FORMAT=text``); idempotent.
 
+    Without ``stream`` an existing handler keeps its stream (so a test's sink survives the
+    ``create_app`` calls that follow); with one, the handler is re-pointed to it.
+
     Only the ``laqa`` tree is touched (it does not propagate to the root logger, so lines are not
     printed twice under uvicorn), never the application's root logging.
     """
@@ -131,11 +134,12 @@ def configure_logging(
     level = (level or os.environ.get("LAQA_LOG_LEVEL") or "INFO").upper()
     fmt = (fmt or os.environ.get("LAQA_LOG_FORMAT") or "json").lower()
     formatter: logging.Formatter = TextFormatter() if fmt == "text" else JsonFormatter()
+    target = stream or sys.stderr
     handler = next((h for h in logger.handlers if getattr(h, "_laqa", False)), None)
-    if handler is None or stream is not None:
+    if handler is None or (stream is not None and getattr(handler, "stream", None) is not target):
         if handler is not None:
             logger.removeHandler(handler)
-        handler = logging.StreamHandler(stream or sys.stderr)
+        handler = logging.StreamHandler(target)
         handler._laqa = True  # type: ignore[attr-defined]
         logger.addHandler(handler)
     handler.setFormatter(formatter)

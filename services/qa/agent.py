@@ -51,7 +51,12 @@ class JsonLLM(Protocol):
     """What the agent needs from ``services.llm`` backends."""
 
     def complete_json(
-        self, messages: list[dict[str, str]], *, schema: dict[str, Any], name: str
+        self,
+        messages: list[dict[str, str]],
+        *,
+        schema: dict[str, Any],
+        name: str,
+        max_tokens: int = 512,
     ) -> Any: ...
 
 
@@ -156,6 +161,7 @@ def answer_question(
     max_attempts: int = 2,
     lexicon: Lexicon | None = None,
     corroborate: bool = True,
+    llm_max_tokens: int = 256,
 ) -> AgentResult:
     """Answer one question from the memory behind ``retriever``.
 
@@ -178,7 +184,7 @@ def answer_question(
                 details={"backend": backend},
             )
         result = _llm_agent(
-            retriever, parsed, llm, top_k, max_rounds, deadline, max_attempts, lex
+            retriever, parsed, llm, top_k, max_rounds, deadline, max_attempts, llm_max_tokens
         )
         result.backend = backend
     result.parsed = parsed.as_dict()
@@ -415,6 +421,7 @@ def _ask_json(
     max_attempts: int,
     trace: list[dict[str, Any]],
     round_no: int,
+    max_tokens: int = 256,
 ) -> BaseModel | None:
     """Ask for JSON matching ``model``; on output that fails our checks, show why and ask again.
 
@@ -426,7 +433,9 @@ def _ask_json(
     msgs = list(messages)
     for attempt in range(1, max_attempts + 1):
         try:
-            raw = llm.complete_json(msgs, schema=_schema(model), name=name)
+            raw = llm.complete_json(
+                msgs, schema=_schema(model), name=name, max_tokens=max_tokens
+            )
         except BackendUnavailable:
             raise
         except AppError as exc:  # InvalidLLMOutput: the model's fault, an invalid run
@@ -472,7 +481,7 @@ def _llm_agent(
     max_rounds: int,
     deadline: float,
     max_attempts: int,
-    lex: Lexicon,
+    max_tokens: int,
 ) -> AgentResult:
     pool = _Pool()
     trace: list[dict[str, Any]] = [{"step": "parse", **parsed.as_dict()}]
@@ -491,7 +500,9 @@ def _llm_agent(
                 '{"action": "search_text"|"search_position"|"search_time"|"answer", ...}',
             },
         ]
-        step = _ask_json(llm, messages, ToolStep, "memory_step", max_attempts, trace, rounds + 1)
+        step = _ask_json(
+            llm, messages, ToolStep, "memory_step", max_attempts, trace, rounds + 1, max_tokens
+        )
         rounds += 1
         if step is None:  # the model cannot drive the tools: search the question itself
             step = ToolStep(action="search_text", query=question)
@@ -504,6 +515,16 @@ def _llm_agent(
         hits = _run_tool(retriever, step, question, top_k, trace, rounds)
         trace[-1]["new"] = pool.add(hits)
     evidence = pool.all()
+    if time.monotonic() > deadline:
+        trace.append({"step": "answer", "type": "unknown", "reason": "question timed out"})
+        return AgentResult(
+            type="unknown",
+            answer="I ran out of time before the model could answer; the evidence retrieved so "
+            "far is attached.",
+            evidence=_order_evidence(pool, []),
+            rounds=rounds,
+            trace=trace,
+        )
     messages = [
         {"role": "system", "content": _SYSTEM},
         {
@@ -514,7 +535,9 @@ def _llm_agent(
             "say type unknown if they do not answer the question.",
         },
     ]
-    final = _ask_json(llm, messages, FinalAnswer, "memory_answer", max_attempts, trace, rounds)
+    final = _ask_json(
+        llm, messages, FinalAnswer, "memory_answer", max_attempts, trace, rounds, max_tokens
+    )
     if final is None:
         trace.append({"step": "answer", "type": "unknown", "reason": "no valid model answer"})
         return AgentResult(

@@ -77,3 +77,14 @@ def test_shipped_dqn_is_feasible_and_close_to_exact() -> None:
         assert dec.feasible and dec.solver == "dqn"
         ratios.append(dec.objective / solve(inst, "exact").objective)
     assert np.mean(ratios) >= 0.9
+
+
+def test_same_seed_same_q_network() -> None:
+    def make(rng, k):  # noqa: ANN001, ANN202
+        return random_instance(rng, k)
+
+    a = DQNSolver(episodes=12, batch_size=16, seed=4).fit(make)
+    b = DQNSolver(episodes=12, batch_size=16, seed=4).fit(make)
+    for (wa, ba), (wb, bb) in zip(a.numpy_layers_, b.numpy_layers_, strict=True):
+        np.testing.assert_array_equal(wa, wb)
+        np.testing.assert_array_equal(ba, bb)

@@ -66,32 +66,40 @@ def test_cancel_a_queued_job(client) -> None:
     assert c.get(f"/exams/{exam_id}").json()["state"] == "cancelled"
 
 
-@pytest.mark.parametrize(
-    ("body", "status", "needle"),
-    [
-        ({"round_id": 7, "uav_ids": ["uav-a"]}, 404, "round 7"),
-        ({"round_id": 1, "uav_ids": ["uav-a", "uav-nope"]}, 404, "uav-nope"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "questions_per_uav": 0}, 422, "questions_per_uav"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "questions_per_uav": -3}, 422, "questions_per_uav"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "questions_per_uav": 10**6}, 422, "questions_per"),
-        ({"round_id": 1, "uav_ids": ["uav-a", "uav-b"], "total_questions": 1}, 422, "at least"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "pilot_ratio": 0}, 422, "pilot_ratio"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "pilot_ratio": 1.5}, 422, "pilot_ratio"),
-        ({"round_id": 1, "uav_ids": ["uav-a", "uav-a"]}, 422, "repeat"),
-        ({"round_id": 1, "uav_ids": []}, 422, "uav_ids"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "memory_version": 1}, 422, "memory_version"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "eta_prior": {"uav-a": -1}}, 422, "eta_prior"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "eta_prior": {"uav-q": 1}}, 422, "eta_prior"),
-        ({"round_id": 1, "uav_ids": ["uav-a"], "sampling": "psychic"}, 422, "sampling"),
-    ],
-)
-def test_bad_requests(client, body, status, needle) -> None:
+BAD_REQUESTS = [
+    ({"round_id": 7, "uav_ids": ["uav-a"]}, 404, "round 7"),
+    ({"round_id": 1, "uav_ids": ["uav-a", "uav-nope"]}, 404, "uav-nope"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "questions_per_uav": 0}, 422, "questions_per_uav"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "questions_per_uav": -3}, 422, "questions_per_uav"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "questions_per_uav": 10**6}, 422, "questions_per"),
+    ({"round_id": 1, "uav_ids": ["uav-a", "uav-b"], "total_questions": 1}, 422, "at least"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "pilot_ratio": 0}, 422, "pilot_ratio"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "pilot_ratio": 1.5}, 422, "pilot_ratio"),
+    ({"round_id": 1, "uav_ids": ["uav-a", "uav-a"]}, 422, "repeat"),
+    ({"round_id": 1, "uav_ids": []}, 422, "uav_ids"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "memory_version": 1}, 422, "memory_version"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "eta_prior": {"uav-a": -1}}, 422, "eta_prior"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "eta_prior": {"uav-q": 1}}, 422, "eta_prior"),
+    ({"round_id": 1, "uav_ids": ["uav-a"], "sampling": "psychic"}, 422, "sampling"),
+]
+
+
+def test_bad_requests(client, world: World) -> None:
+    """One world for every case (building one per case would dominate the run time)."""
+    from sqlalchemy import func, select
+
+    from services.gae.models import Exam, Job
+
     c, sent = client
-    r = c.post("/exams", json=body)
-    assert r.status_code == status, r.text
-    err = r.json()["error"]
-    assert needle in err["message"] or needle in str(err["details"])
+    for body, status, needle in BAD_REQUESTS:
+        r = c.post("/exams", json=body)
+        assert r.status_code == status, (body, r.text)
+        err = r.json()["error"]
+        assert needle in err["message"] or needle in str(err["details"]), (body, err)
     assert sent == []  # nothing enqueued, nothing half-stored
+    with session_scope(world.engine) as s:
+        assert s.execute(select(func.count()).select_from(Exam)).scalar_one() == 0
+        assert s.execute(select(func.count()).select_from(Job)).scalar_one() == 0
 
 
 def test_unknown_ids_are_404(client) -> None:

@@ -28,11 +28,14 @@ class FakeCaptioner:
         self.calls = 0
         self.fail_first = fail_first
 
-    def caption(self, image: bytes) -> str:
+    def caption(self, image_bytes: bytes | None, *, provided: str | None = None) -> Any:
+        from services.captioning.schemas import CaptionResult, CaptionUnavailable
+
         self.calls += 1
         if self.calls <= self.fail_first:
-            raise ConnectionError("VLM server unreachable")
-        return f"an aerial image of {len(image)} bytes showing a grey warehouse roof"
+            raise CaptionUnavailable("VLM server unreachable", reason="unreachable", retryable=True)
+        text = f"an aerial image of {len(image_bytes or b'')} bytes showing a grey warehouse roof"
+        return CaptionResult(text=text, source="openai", model="fake-vlm", latency_s=0.0)
 
 
 @pytest.fixture
@@ -75,7 +78,7 @@ def test_caption_failures_are_kept_and_retried(ctx: service.IngestContext) -> No
         frames = session.query(Frame).order_by(Frame.index).all()
         assert [f.status for f in frames] == ["stored"] * 3
         assert [f.attempts for f in frames] == [2, 2, 1]
-        assert frames[0].caption_source == "fake-vlm" and "warehouse" in frames[0].caption
+        assert frames[0].caption_source == "openai" and "warehouse" in frames[0].caption
         # nothing left: a second retry does nothing and counts nothing
         rep = service.retry_pending(session, ctx)
         assert rep.attempted == 0

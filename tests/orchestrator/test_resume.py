@@ -84,6 +84,7 @@ def _drive(settings: Settings, round_id: int, crash_at: str | None) -> subproces
     )
 
 
+@pytest.mark.slow
 def test_round_resumes_after_kill_9_at_every_step(live: tuple) -> None:
     settings, scen_dir = live
     fleet = ScenarioFleet(root=scen_dir)

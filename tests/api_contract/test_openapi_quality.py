@@ -1,0 +1,200 @@
+"""OpenAPI as a product (issue 7 part 1): ids, tags, summaries, one error schema, examples.
+
+Generated clients name their functions after ``operationId`` and their modules after tags, so a
+renamed id is a breaking change for every user: ids must be ``{tag}-{function_name}``, unique,
+and free of the path/method suffix FastAPI would otherwise add. Every error response a route
+documents must be the shared ``ErrorBody`` (that is what the handlers in ``api/errors.py``
+send), and every request body must carry an example a user can paste.
+
+Checks run against the spec each live server serves; the operation list for parametrisation
+comes from the in-process apps (the same code), so each operation is its own test item and a
+known gap is a precise ``xfail(strict=True)`` that fails loudly once fixed.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.api_contract.spec import (
+    has_path_params,
+    main_spec,
+    operations,
+    ref_name,
+    resolve,
+    service_specs,
+    takes_input,
+)
+
+SPECS = service_specs()
+MAIN_OPS = [(m, p) for m, p, _ in operations(main_spec())]
+PROBES = {("GET", "/healthz"), ("GET", "/readyz")}
+
+# Found by this file (see the report of issue 6/7): FastAPI documents its own
+# ``HTTPValidationError`` for the 422 of every route that did not pass ``error_responses(422)``,
+# but ``api/errors.py`` answers every 422 with ``ErrorBody``. Fix in shared code: make
+# ``create_app`` (or ``error_responses``) document 422 as ``ErrorBody`` for every route.
+DEFAULT_422 = {
+    ("GET", "/uavs/{uav_id}"),
+    ("GET", "/uavs/{uav_id}/frames"),
+    ("POST", "/frames/retry-pending"),
+    ("GET", "/frames/{frame_id}"),
+    ("GET", "/frames/{frame_id}/image"),
+    ("GET", "/ask/{ask_id}"),
+    ("GET", "/coordinate-frames/{name}"),
+    ("GET", "/jobs/{job_id}"),
+    ("POST", "/jobs/{job_id}/cancel"),
+    ("GET", "/exams/{exam_id}"),
+    ("GET", "/rounds/{round_id}"),
+    ("GET", "/rounds/{round_id}/decision"),
+    ("POST", "/rounds/{round_id}/close"),
+    ("POST", "/rounds/{round_id}/resume"),
+}
+# Request bodies without an example (model-level ``examples`` or one on every property).
+NO_EXAMPLE = {
+    ("POST", "/uavs/{uav_id}/frames"),
+    ("POST", "/uavs/{uav_id}/frames/batch"),
+    ("POST", "/uavs/{uav_id}/pilots"),
+    ("POST", "/ask"),
+    ("POST", "/coordinate-frames"),
+    ("POST", "/exams"),
+    ("POST", "/rounds"),
+    ("POST", "/rounds/{round_id}/channel"),
+}
+
+
+def _params(known: set[tuple[str, str]], reason: str) -> list[Any]:
+    marks = pytest.mark.xfail(strict=True, reason=reason)
+    return [
+        pytest.param(m, p, id=f"{m} {p}", marks=marks if (m, p) in known else ())
+        for m, p in MAIN_OPS
+    ]
+
+
+@pytest.fixture(scope="module")
+def live_spec(client: httpx.Client) -> dict[str, Any]:
+    r = client.get("/openapi.json")
+    assert r.status_code == 200
+    return r.json()
+
+
+@pytest.fixture(scope="module")
+def live_service_specs(stack: Any) -> dict[str, dict[str, Any]]:
+    return {
+        name: httpx.get(f"{app.url}/openapi.json", timeout=30).json()
+        for name, app in stack.services.items()
+    }
+
+
+def _op(spec: dict[str, Any], method: str, path: str) -> dict[str, Any]:
+    return spec["paths"][path][method.lower()]
+
+
+def test_every_service_serves_its_spec_and_the_all_in_one_app_is_their_union(
+    live_spec: dict[str, Any], live_service_specs: dict[str, dict[str, Any]]
+) -> None:
+    assert set(live_service_specs) >= {"ingestion", "qa", "allocation", "gae", "orchestrator"}
+    union: set[tuple[str, str]] = set()
+    for name, spec in live_service_specs.items():
+        ops = {(m, p): op for m, p, op in operations(spec)}
+        assert ops, f"{name} serves no operation"
+        tags = {t for (m, p), op in ops.items() if (m, p) not in PROBES for t in op["tags"]}
+        if name == "dashboard":  # a web page: its routes are not API operations
+            assert len(tags) <= 1, f"{name}: one tag per service, got {sorted(tags)}"
+        else:
+            assert len(tags) == 1, f"{name}: one tag per service, got {sorted(tags)}"
+        for key, op in ops.items():
+            if key in PROBES:
+                continue
+            union.add(key)
+            # the same operation, byte for byte, as the all-in-one app documents it
+            assert _op(live_spec, *key) == op, f"{name} {key} differs from api.main"
+    assert union == {k for k in MAIN_OPS if k not in PROBES}
+
+
+def test_operation_ids_are_unique(live_spec: dict[str, Any]) -> None:
+    ids = [op["operationId"] for _, _, op in operations(live_spec)]
+    assert len(ids) == len(set(ids)), sorted(i for i in ids if ids.count(i) > 1)
+
+
+@pytest.mark.parametrize(("method", "path"), _params(set(), ""))
+def test_operation_id_is_tag_prefixed_and_stable(
+    live_spec: dict[str, Any], method: str, path: str
+) -> None:
+    op = _op(live_spec, method, path)
+    assert op.get("tags"), f"{method} {path} has no tag"
+    tag = op["tags"][0]
+    # '{tag}-{python name}': no '_{path}_{method}' suffix, which would change with the path
+    assert re.fullmatch(rf"{re.escape(tag)}-[a-z][a-z0-9_]*", op["operationId"]), op["operationId"]
+    assert not op["operationId"].endswith(f"_{method.lower()}")
+
+
+@pytest.mark.parametrize(("method", "path"), _params(set(), ""))
+def test_operation_has_a_summary(live_spec: dict[str, Any], method: str, path: str) -> None:
+    summary = _op(live_spec, method, path).get("summary", "")
+    assert summary.strip(), f"{method} {path} has no summary"
+
+
+@pytest.mark.parametrize(
+    ("method", "path"), _params(DEFAULT_422, "422 documented as FastAPI's HTTPValidationError")
+)
+def test_error_responses_use_the_shared_error_body(
+    live_spec: dict[str, Any], method: str, path: str
+) -> None:
+    op = _op(live_spec, method, path)
+    responses = op["responses"]
+    expected = set()
+    if takes_input(op):
+        expected.add("422")
+    if has_path_params(op):
+        expected.add("404")
+    missing = expected - set(responses)
+    assert not missing, f"{method} {path} does not document {sorted(missing)}"
+    for code, resp in responses.items():
+        if not code.startswith(("4", "5")):
+            continue
+        schema = resp.get("content", {}).get("application/json", {}).get("schema", {})
+        assert ref_name(schema) == "ErrorBody", f"{method} {path} {code}: {schema}"
+    error_body = live_spec["components"]["schemas"]["ErrorBody"]
+    assert error_body["required"] == ["error"]
+
+
+def _has_example(spec: dict[str, Any], media: dict[str, Any]) -> bool:
+    if "example" in media or "examples" in media:
+        return True
+    schema = resolve(spec, media.get("schema", {}))
+    if "example" in schema or "examples" in schema:
+        return True
+    props = schema.get("properties", {})
+    return bool(props) and all("examples" in v or "example" in v for v in props.values())
+
+
+BODY_OPS = [(m, p) for m, p, op in operations(main_spec()) if "requestBody" in op]
+
+
+@pytest.mark.parametrize(
+    ("method", "path"),
+    [
+        pytest.param(
+            m,
+            p,
+            id=f"{m} {p}",
+            marks=pytest.mark.xfail(strict=True, reason="request model has no example")
+            if (m, p) in NO_EXAMPLE
+            else (),
+        )
+        for m, p in BODY_OPS
+    ],
+)
+def test_request_bodies_carry_examples(live_spec: dict[str, Any], method: str, path: str) -> None:
+    for content_type, media in _op(live_spec, method, path)["requestBody"]["content"].items():
+        assert _has_example(live_spec, media), f"{method} {path} ({content_type}) has no example"
+
+
+def test_every_service_is_represented_in_the_parametrisation() -> None:
+    """Guards the collection-time listing: an app that failed to import would skip silently."""
+    assert {"ingestion", "qa", "allocation", "gae", "orchestrator"} <= set(SPECS)
+    assert len(MAIN_OPS) >= 25

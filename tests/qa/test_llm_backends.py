@@ -1,0 +1,83 @@
+"""The model backends for real: `openai` over HTTP against `transformers serve` (SmolLM2 GGUF),
+and `transformers` in-process on the same GGUF. SmolLM2-135M is too weak to answer well; what
+must hold is the wiring: tool steps and answers go through schema validation, prose replies end
+as invalid steps with a trace (never a 500), evidence is real memory, and a dead server is a 503.
+"""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+
+from services.memory.retriever import MemoryRetriever
+from services.memory.server import free_port
+from services.qa.agent import answer_question
+from tests.llm.conftest import smollm2_backend, transformers_serve  # noqa: F401 - fixtures
+from tests.qa.conftest import make_settings, qa_app, serve
+
+VALID_TYPES = {"yes_no", "where", "which", "when", "text", "unknown"}
+
+
+def _check_wiring(body: dict, known_ids: set[int]) -> None:
+    assert body["type"] in VALID_TYPES
+    assert body["rounds"] == 1
+    steps = [s for s in body["trace"] if s.get("step") in ("memory_step", "memory_answer")]
+    tools = [s for s in body["trace"] if s.get("tool")]
+    assert steps or tools  # the model was asked, or its step was run
+    assert tools and tools[0]["tool"] in ("search_text", "search_position", "search_time")
+    assert {e["memory_id"] for e in body["evidence"]} <= known_ids
+    assert set(body["uav_ids"]) <= {"uav-01", "uav-02", "uav-03"}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_openai_backend_over_real_http(
+    tmp_path, milvus_server, memory, sqlite_url, transformers_serve  # noqa: F811
+):
+    settings = make_settings(
+        tmp_path, milvus_server.uri, memory.prefix, sqlite_url,
+        llm_backend="openai", llm_base_url=transformers_serve, llm_model="auto",
+        llm_max_attempts=1, llm_timeout_s=300, qa_timeout_s=900,
+    )  # fmt: skip
+    with serve(qa_app(settings)) as url:
+        r = httpx.post(
+            f"{url}/ask", json={"question": "Is there a fire truck?", "max_rounds": 1}, timeout=900
+        )
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["backend"] == "openai"
+        _check_wiring(body, set(memory.ids))
+        assert httpx.get(f"{url}/ask/{body['id']}", timeout=30).json()["trace"] == body["trace"]
+
+
+def test_openai_backend_down_is_503(tmp_path, milvus_server, memory, sqlite_url):
+    settings = make_settings(
+        tmp_path, milvus_server.uri, memory.prefix, sqlite_url,
+        llm_backend="openai", llm_base_url=f"http://127.0.0.1:{free_port()}/v1",
+        llm_model="some-model", llm_timeout_s=5,
+    )  # fmt: skip
+    with serve(qa_app(settings)) as url:
+        r = httpx.post(f"{url}/ask", json={"question": "Is there a bus?"}, timeout=120)
+        assert r.status_code == 503, r.text
+        assert r.json()["error"]["code"] == "backend_unavailable"
+        # the same stack still answers extractively when asked to
+        ok = httpx.post(
+            f"{url}/ask", json={"question": "Is there a bus?", "backend": "extractive"}, timeout=60
+        )
+        assert ok.status_code == 200 and ok.json()["yes_no"] is False
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_transformers_backend_local(memory, smollm2_backend):  # noqa: F811
+    retriever = MemoryRetriever(memory.store, memory.embedder)
+    res = answer_question(
+        retriever, "Which drone saw the statue?", backend="transformers", llm=smollm2_backend,
+        max_rounds=1, timeout_s=900, llm_max_tokens=96,
+    )  # fmt: skip
+    body = {**res.as_dict(), "evidence": [e.as_dict() for e in res.evidence]}
+    _check_wiring(body, set(memory.ids))
+    assert res.backend == "transformers"
+    invalid = [s for s in res.trace if "invalid" in s]
+    # a 135M model either answers in schema (grounded) or its invalid replies are traced
+    assert invalid or any(s.get("step") == "answer" for s in res.trace)
