@@ -9,6 +9,8 @@ in a contextvar for outgoing calls, and one JSON access-log line per request. Se
 
 from __future__ import annotations
 
+import json
+import logging
 import time
 from collections.abc import Callable, Sequence
 from contextlib import AbstractAsyncContextManager
@@ -23,7 +25,7 @@ from api.errors import error_responses, install_error_handlers
 from services.config import get_settings
 from services.errors import BackendUnavailable
 from services.observability import metrics as obs_metrics
-from services.observability.context import REQUEST_ID_HEADER, accept_request_id, request_id_var
+from services.observability.context import accept_request_id, request_id_var
 from services.observability.logging import configure_logging, log_request
 from services.observability.readiness import ReadinessCheck, run_checks
 
@@ -66,9 +68,12 @@ class ObservabilityMiddleware:
         in_flight = obs_metrics.HTTP_IN_FLIGHT.labels(self.service)
         in_flight.inc()
 
+        started = False
+
         async def send_with_id(message: Message) -> None:
-            nonlocal status
+            nonlocal status, started
             if message["type"] == "http.response.start":
+                started = True
                 status = int(message["status"])
                 headers = [
                     (k, v) for k, v in message.get("headers", []) if k.lower() != b"x-request-id"
@@ -79,6 +84,33 @@ class ObservabilityMiddleware:
 
         try:
             await self.app(scope, receive, send_with_id)
+        except Exception:
+            if started:
+                raise
+            # A bug, not a client error: answer the one error shape with the id to quote, and
+            # log the traceback on that id (instead of a bare text 500 without it).
+            logging.getLogger("laqa.errors").exception("unhandled error")
+            status = 500
+            body = json.dumps(
+                {
+                    "error": {
+                        "code": "internal_error",
+                        "message": "internal server error",
+                        "details": {"request_id": rid},
+                    }
+                }
+            ).encode()
+            await send_with_id(
+                {
+                    "type": "http.response.start",
+                    "status": 500,
+                    "headers": [
+                        (b"content-type", b"application/json"),
+                        (b"content-length", str(len(body)).encode()),
+                    ],
+                }
+            )
+            await send_with_id({"type": "http.response.body", "body": body})
         finally:
             duration_s = time.perf_counter() - start
             in_flight.dec()
@@ -122,6 +154,65 @@ def _has_path(app: FastAPI, path: str) -> bool:
     return False
 
 
+def _api_routes(app: FastAPI) -> list[APIRoute]:
+    out: list[APIRoute] = []
+    stack: list[Any] = list(app.router.routes)
+    while stack:
+        route = stack.pop()
+        if isinstance(route, APIRoute):
+            out.append(route)
+        original = getattr(route, "original_router", None)
+        if original is not None:
+            stack.extend(original.routes)
+    return out
+
+
+def _dependency_calls(route: APIRoute) -> set[Any]:
+    calls: set[Any] = set()
+    stack = list(route.dependant.dependencies)
+    while stack:
+        dep = stack.pop()
+        if dep.call is not None:
+            calls.add(dep.call)
+        stack.extend(dep.dependencies)
+    return calls
+
+
+def inferred_readiness_checks(app: FastAPI) -> list[ReadinessCheck]:
+    """The checks a service needs, read from what its routes depend on.
+
+    A route that takes a DB session (and the orchestrator, tag ``rounds``, which opens its own)
+    needs the database, one that takes the memory store needs
+    Milvus, one that enqueues jobs (a dependency named ``get_enqueue``) needs the broker, and the
+    ``qa`` / ``gae`` services need their model backend. Services that know better pass
+    ``readiness_checks=`` explicitly.
+    """
+    from services.observability import readiness
+
+    try:
+        from api import deps
+    except Exception:  # noqa: BLE001
+        return []
+    calls: set[Any] = set()
+    tags: set[str] = set()
+    for route in _api_routes(app):
+        calls |= _dependency_calls(route)
+        tags |= {str(t) for t in route.tags}
+    checks: list[ReadinessCheck] = []
+    uses_session = deps.get_session in calls or any(
+        getattr(c, "__name__", "") == "get_session" for c in calls
+    )
+    if uses_session or "rounds" in tags:  # the orchestrator opens its own sessions
+        checks.append(readiness.database_check())
+    if deps.get_memory_store in calls:
+        checks.append(readiness.milvus_check())
+    if any(getattr(c, "__name__", "") == "get_enqueue" for c in calls):
+        checks.append(readiness.broker_check())
+    if tags & {"qa", "gae"}:
+        checks.append(readiness.llm_backend_check())
+    return checks
+
+
 def _memory_stores() -> list[Any]:
     """The Milvus stores this process already opened (none: the memory collector stays quiet)."""
     try:
@@ -154,6 +245,8 @@ def create_app(
 
     ``readiness_checks`` are callables returning ``(name, ok, detail)`` (ready-made ones in
     ``services.observability.readiness``); ``/readyz`` answers 503 naming every failing one.
+    Left out (None), they are inferred from the routes' dependencies
+    (:func:`inferred_readiness_checks`); ``[]`` means none.
     A router that defines its own ``/readyz`` keeps it (it is matched first and this one is not
     added). ``metrics=False`` leaves out ``/metrics`` (the middleware still records).
     """
@@ -185,7 +278,9 @@ def create_app(
         app.include_router(router)
 
     if not _has_path(app, "/readyz"):
-        checks = list(readiness_checks or ())
+        checks = (
+            inferred_readiness_checks(app) if readiness_checks is None else list(readiness_checks)
+        )
         ready = APIRouter(tags=["health"])
 
         @ready.get(

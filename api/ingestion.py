@@ -62,12 +62,7 @@ def _batch_items(frames: list[BatchFrame], max_bytes: int) -> list[service.Frame
         image = None
         if f.image_base64 is not None:
             image = decode_base64_image(f.image_base64, max_bytes=max_bytes, field=f"frames[{i}]")
-        meta = f.model_dump(exclude={"image_base64"})
-        items.append(
-            service.FrameInput(
-                meta=service.FrameMeta.model_validate(meta), image=image, field=f"frames[{i}]"
-            )
-        )
+        items.append(service.FrameInput(meta=f, image=image, field=f"frames[{i}]"))
     return items
 
 
@@ -153,7 +148,7 @@ async def upload_frame(
                 details={"field": "image", "max_bytes": settings.max_image_bytes},
             )
     item = service.FrameInput(
-        meta=service.FrameMeta.model_validate(meta.model_dump(exclude={"round_id"})),
+        meta=meta,
         image=data,
         field="metadata",
     )

@@ -215,8 +215,8 @@ def main() -> None:
         url = f"http://127.0.0.1:{port}"
         try:
             lat, server_ms, rounds, errors = [], [], [], 0
-            with httpx.Client(base_url=url, timeout=30) as http:
-                for q in QUESTIONS * 2:  # warm-up
+            with httpx.Client(base_url=url, timeout=300) as http:
+                for q in QUESTIONS * 2:  # warm-up (the first request loads the embedder)
                     http.post("/ask", json={"question": q})
                 with Progress(console=console, transient=True) as progress:
                     task = progress.add_task("sequential /ask", total=args.requests)
@@ -235,7 +235,11 @@ def main() -> None:
             load = load_test(url, args.concurrency, args.duration_s)
         finally:
             api.terminate()
-            api.wait(timeout=20)
+            try:
+                api.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                api.kill()
+                api.wait(timeout=20)
 
     result = {
         "frames": args.frames,

@@ -3,7 +3,8 @@
 Starts a real Milvus Lite server and a real ``uvicorn api.ingestion:app`` subprocess on free
 ports with a temporary data directory, posts N frames with provided captions in batches, and
 measures ``Embedder.encode`` on the same captions in this process, batch by batch interleaved
-with the HTTP posts (so a shared machine's load changes hit both measurements alike). Target: HTTP frames/s >= 0.7 x raw embedding frames/s.
+with the HTTP posts (so a shared machine's load changes hit both measurements alike).
+Target: HTTP frames/s >= 0.7 x raw embedding frames/s.
 
     python benchmarks/ingest_throughput.py --frames 2000 --batch 250 [--plot out.png]
 """

@@ -111,9 +111,7 @@ def main() -> None:
         client = connect(uri=server.uri)
         for seed in args.seeds:
             t0 = time.perf_counter()
-            scenario = generate_scenario(
-                args.preset, seed=seed, frames_per_uav=args.frames_per_uav
-            )
+            scenario = generate_scenario(args.preset, seed=seed, frames_per_uav=args.frames_per_uav)
             store = MemoryStore(client, dim=embedder.dim, prefix="qaacc" + uuid.uuid4().hex[:8])
             store.ensure_collections()
             n = load_memory(store, embedder, scenario)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -15,8 +16,10 @@ def _table(result: Any) -> Any:
 
     from services.demo.evaluation import PAPER_TOWN04
 
-    t = Table(title=f"Round {result.round_id}: {result.questions} questions, M0 = "
-              f"{', '.join(result.initial_memory) or '∅'}")
+    t = Table(
+        title=f"Round {result.round_id}: {result.questions} questions, M0 = "
+        f"{', '.join(result.initial_memory) or '∅'}"
+    )
     t.add_column("method")
     t.add_column("QA accuracy", justify="right")
     t.add_column("paper (Town04)", justify="right", style="dim")
@@ -93,8 +96,12 @@ def register(app: typer.Typer) -> None:
         console.print(_table(result))
         console.print(f"decision map: {result.map_png}")
         console.print(f"ground truth: {root / 'scenario' / 'objects.json'}")
-        console.print(f"query the memory: laqa ask --data-dir {root} \"Is there a fire truck?\"")
-        console.print(f"[bold]total {time.perf_counter() - t_start:.1f} s[/bold]")
+        console.print(f'query the memory: laqa ask --data-dir {root} "Is there a fire truck?"')
+        load = os.getloadavg()[0]
+        console.print(
+            f"[bold]total {time.perf_counter() - t_start:.1f} s[/bold] "
+            f"(1-min load average {load:.1f} on {os.cpu_count()} cores)"
+        )
 
 
 def _fmt(v: Any) -> str:

@@ -219,6 +219,17 @@ class Stack:
         child.url = self.api_url
         child.note = f"{self.api_url}/docs"
         wait_http(f"{self.api_url}/healthz", timeout_s=self.start_timeout_s, process=child.process)
+        if self.service in ("all", "ingestion"):
+            self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Call ``/readyz`` once: it loads the embedding model and opens the Milvus collections,
+        so the first upload does not pay for them (tens of seconds on a busy 2-core machine)."""
+        try:
+            r = httpx.get(f"{self.api_url}/readyz", timeout=self.start_timeout_s)
+            self.notes.append(f"readyz: {r.status_code} {r.json().get('status', r.text[:200])}")
+        except (httpx.HTTPError, ValueError) as exc:
+            self.notes.append(f"readyz: {exc}")
 
     def _start_worker(self) -> None:
         if not (REPO_ROOT / "workers" / "celery_app.py").exists():

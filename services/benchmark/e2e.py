@@ -85,7 +85,9 @@ class Env:
         root.mkdir(parents=True, exist_ok=True)
         server = MilvusLiteServer(data_dir=root / "milvus", port=free_port())
         server.start(log_path=root / "milvus.log")
-        return cls(work=root, milvus_uri=server.uri, encoder=CachedEncoder(Embedder()), _server=server)
+        return cls(
+            work=root, milvus_uri=server.uri, encoder=CachedEncoder(Embedder()), _server=server
+        )
 
     def stop(self) -> None:
         if self._server is not None:
@@ -157,7 +159,7 @@ def run_trial(
     seed: int,
     n_uavs: int = 10,
     frames_per_uav: int | None = None,
-    frame_caps: dict[str, int] | None = None,
+    platform_caps: dict[str, int] | None = None,
     questions_per_uav: int = 10,
     pilots_per_uav: int = 10,
     m0_size: int | None = None,
@@ -166,7 +168,8 @@ def run_trial(
 ) -> Trial:
     """Simulate, ingest M0 and pilots, run the GAE exam, ingest the remaining candidates.
 
-    ``frame_caps`` keeps only the first N frames of some UAVs (Table VI's fixed-wing workloads);
+    ``platform_caps`` keeps only the first N frames of every UAV of a platform (Table VI's
+    fixed-wing workloads);
     ``m0_size`` draws M0 at random (Town05: 3 UAVs) instead of the manifest's choice.
     """
     from services.db.migrate import upgrade
@@ -187,8 +190,10 @@ def run_trial(
     t0 = time.perf_counter()
     sc = generate_scenario(preset, seed=seed, n_uavs=n_uavs, frames_per_uav=frames_per_uav)
     frames = {u.id: sc.frames_of(u.id) for u in sc.uavs}
-    for uav_id, cap in (frame_caps or {}).items():
-        frames[uav_id] = frames[uav_id][:cap]
+    for u in sc.uavs:
+        cap = (platform_caps or {}).get(u.platform)
+        if cap is not None:
+            frames[u.id] = frames[u.id][:cap]
     ids = [u.id for u in sc.uavs]
     if m0_size is not None:
         rng = np.random.default_rng(stable_seed("m0", preset, seed))
@@ -243,7 +248,9 @@ def run_trial(
     payload = {u: float(sum(f.payload_bits for f in frames[u])) for u in ids}
     if eta_prior == "rescue":
         boxes = sc.world.building_boxes()
-        centres = np.column_stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2])
+        centres = np.column_stack(
+            [(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2]
+        )
         x0, y0, x1, y1 = sc.world.bounds
         grid = rescue_belief_map(centres, extent_m=(x0, x1, y0, y1), shape=(60, 60))
         routes = {u: np.array([f.pose[:2] for f in frames[u]]) for u in ids}
@@ -464,7 +471,7 @@ def two_timescale(
                     delivered[u] += float(pr.rate_bps.get(u, 0.0)) * dt
                 rate_sum.append(float(sum(pr.rate_bps.get(u, 0.0) for u in sel)))
         need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
-        complete = [u for u in sel if delivered[u] >= need[u] * (1 - 1e-6)]
+        complete = [u for u in sel if delivered[u] >= need[u] * (1 - 1e-5)]
         r = MethodResult(
             name=name,
             solver=solver,

@@ -64,7 +64,9 @@ class _Stages:
             self.hook(name, "info", info)
 
 
-def simulate(out: Path, *, seed: int, uavs: int, frames: int | None, preset: str = "town04") -> Path:
+def simulate(
+    out: Path, *, seed: int, uavs: int, frames: int | None, preset: str = "town04"
+) -> Path:
     """Write the scenario with the simulator's generator (``services.simulator.generate``)."""
     from services.simulator import generate
 
@@ -91,7 +93,9 @@ def ingest_uavs(
     n = 0
     for uav_id in uav_ids:
         spec = fleet.uav_spec(uav_id)
-        client.register_uav(uav_id, platform=spec["platform"], camera_profile=spec["camera_profile"])
+        client.register_uav(
+            uav_id, platform=spec["platform"], camera_profile=spec["camera_profile"]
+        )
         frames = fleet.frames(uav_id)
         for i in range(0, len(frames), batch):
             chunk = frames[i : i + batch]
@@ -328,9 +332,9 @@ def _round_allocation_body(
     rnd: dict[str, Any], fleet: ScenarioFleet, similarity: dict[str, float]
 ) -> dict[str, Any]:
     """The /allocate request the round's MemCen solve used, plus the baselines' inputs."""
-    from services.allocation.channel import effective_gains
-
     import numpy as np
+
+    from services.allocation.channel import effective_gains
 
     ids = [u["uav_id"] for u in rnd["uavs"]]
     sc = fleet.scenario

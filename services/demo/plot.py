@@ -31,9 +31,7 @@ def decision_map(
     world = scenario.world
     for b in world.buildings:
         ax.add_patch(
-            Rectangle(
-                (b.x_min, b.y_min), b.x_max - b.x_min, b.y_max - b.y_min, color="0.82", lw=0
-            )
+            Rectangle((b.x_min, b.y_min), b.x_max - b.x_min, b.y_max - b.y_min, color="0.82", lw=0)
         )
     for r in world.roads:
         xs, ys = zip(*r.points, strict=True) if r.points else ((), ())

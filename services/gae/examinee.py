@@ -104,11 +104,53 @@ def answer_one(
     return rec
 
 
+class PrefetchedEncoder:
+    """An embedder front that answers ``encode_one`` from one batched pass over known queries.
+
+    The agent embeds each query alone; an exam knows all its questions up front, and one batch
+    of a few hundred short texts costs about as much as a handful of single calls. Unknown
+    texts fall through to the real embedder.
+    """
+
+    def __init__(self, embedder: Any) -> None:
+        self.embedder = embedder
+        self.dim = embedder.dim
+        self._cache: dict[str, Any] = {}
+
+    def prefetch(self, texts: Sequence[str]) -> None:
+        todo = list(dict.fromkeys(t for t in texts if t and t not in self._cache))
+        if todo:
+            for text, vec in zip(todo, self.embedder.encode(todo), strict=True):
+                self._cache[text] = vec
+
+    def encode_one(self, text: str) -> Any:
+        vec = self._cache.get(text)
+        return vec if vec is not None else self.embedder.encode_one(text)
+
+    def encode(self, texts: Sequence[str]) -> Any:
+        return self.embedder.encode(texts)
+
+
+def likely_queries(questions: Sequence[str]) -> list[str]:
+    """The text queries the extractive agent will issue for these questions (best effort)."""
+    out = list(questions)
+    try:
+        from services.qa.agent import _text_queries
+        from services.qa.parser import parse_question
+
+        for q in questions:
+            out += _text_queries(parse_question(q))
+    except (ImportError, AttributeError):  # the agent changed: fall back to the questions
+        pass
+    return out
+
+
 def agent_answer_fn(
     store: Any,
     embedder: Any,
     *,
     memory_version: int,
+    prefetch: Sequence[str] = (),
     backend: str = "extractive",
     llm: Any = None,
     top_k: int = 5,
@@ -121,8 +163,10 @@ def agent_answer_fn(
     from services.memory.schemas import MemoryFilter
     from services.qa.agent import answer_question
 
+    encoder = PrefetchedEncoder(embedder)
+    encoder.prefetch(likely_queries(prefetch))
     retriever = MemoryRetriever(
-        store, embedder, collection="global", base_filter=MemoryFilter(max_round=memory_version)
+        store, encoder, collection="global", base_filter=MemoryFilter(max_round=memory_version)
     )
 
     def answer(text: str) -> Any:

@@ -363,6 +363,7 @@ def run_exam(
                 store,
                 embedder,
                 memory_version=exam.memory_version,
+                prefetch=[q.question for q in todo],
                 backend=params.get("backend", "extractive"),
                 llm=llm,
                 top_k=settings.qa_top_k,

@@ -40,7 +40,9 @@ class OpenAIBackend:
     """``LLMBackend`` over HTTP. Thread-safe; at most ``concurrency`` requests in flight.
 
     ``model="auto"`` (or empty) uses the first id the server lists at ``GET /models`` — handy
-    for single-model servers such as llama.cpp and ``transformers serve``.
+    for single-model servers such as llama.cpp and ``transformers serve``. ``schema_hint``
+    restates the schema in the system message (helps models behind servers that ignore
+    ``response_format``; confuses very small models, which echo it back).
     """
 
     name = "openai"
@@ -55,12 +57,14 @@ class OpenAIBackend:
         max_attempts: int = 3,
         concurrency: int = 1,
         json_mode: JsonMode = "json_schema",
+        schema_hint: bool = True,
     ) -> None:
         self.base_url = base_url.rstrip("/")
         self.url = f"{self.base_url}/chat/completions"
         self._model = model
         self.max_attempts = max_attempts
         self.json_mode: JsonMode = json_mode
+        self.schema_hint = schema_hint
         self.stats = LLMStats()
         self.slots = Slots(concurrency)
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
@@ -173,7 +177,9 @@ class OpenAIBackend:
         temperature: float = 0.0,
     ) -> dict[str, Any]:
         check_sampling(max_tokens, temperature)
-        convo = with_json_instruction(check_messages(messages), schema, name)
+        convo = check_messages(messages)
+        if self.schema_hint:
+            convo = with_json_instruction(convo, schema, name)
         sampling = {"max_tokens": max_tokens, "temperature": float(temperature)}
         return json_loop(
             lambda msgs: self._json_request(msgs, schema, name, sampling),

@@ -88,7 +88,9 @@ class TransformersBackend:
         max_attempts: int = 3,
         concurrency: int = 1,
         device: str = "cpu",
+        schema_hint: bool = True,
     ) -> None:
+        self.schema_hint = schema_hint  # see OpenAIBackend: tiny models do better without it
         self.model_dir, self.gguf_file = resolve_model(model, gguf_file)
         self.model = str(self.model_dir / self.gguf_file) if self.gguf_file else str(self.model_dir)
         self.max_attempts = max_attempts
@@ -182,7 +184,9 @@ class TransformersBackend:
         temperature: float = 0.0,
     ) -> dict[str, Any]:
         check_sampling(max_tokens, temperature)
-        convo = with_json_instruction(check_messages(messages), schema, name)
+        convo = check_messages(messages)
+        if self.schema_hint:
+            convo = with_json_instruction(convo, schema, name)
         return json_loop(
             lambda msgs: self._generate(msgs, max_tokens, float(temperature)),
             convo,

@@ -17,7 +17,7 @@ from typing import Any
 REQUEST_ID_HEADER = "X-Request-ID"
 _MAX_LEN = 128
 # A client's id is echoed into logs and headers: accept only a safe, bounded alphabet.
-_SAFE_ID = re.compile(r"^[A-Za-z0-9._:/+=@-]{1,%d}$" % _MAX_LEN)
+_SAFE_ID = re.compile(rf"^[A-Za-z0-9._:/+=@-]{{1,{_MAX_LEN}}}$")
 
 request_id_var: ContextVar[str | None] = ContextVar("laqa_request_id", default=None)
 

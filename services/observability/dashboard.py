@@ -57,7 +57,10 @@ def overview(session: Session) -> dict[str, Any]:
         model = _model(module, name)
         if model is not None:
             out[key] = _section(
-                session, key, None, lambda m=model: session.scalar(select(func.count()).select_from(m))
+                session,
+                key,
+                None,
+                lambda m=model: session.scalar(select(func.count()).select_from(m)),
             )
     frame = _model("services.db.models", "Frame")
     if frame is not None:
@@ -80,7 +83,9 @@ def overview(session: Session) -> dict[str, Any]:
             {},
             lambda: {
                 s: n
-                for s, n in session.execute(select(job.state, func.count()).group_by(job.state)).all()
+                for s, n in session.execute(
+                    select(job.state, func.count()).group_by(job.state)
+                ).all()
             },
         )
     return out
@@ -94,8 +99,13 @@ def list_rounds(session: Session, *, limit: int = 20) -> list[dict[str, Any]]:
     def read() -> list[dict[str, Any]]:
         rows = session.scalars(select(model).order_by(model.id.desc()).limit(limit)).all()
         return [
-            {"id": r.id, "state": r.state, "created_at": _iso(r.created_at),
-             "updated_at": _iso(r.updated_at), "error": r.error}
+            {
+                "id": r.id,
+                "state": r.state,
+                "created_at": _iso(r.created_at),
+                "updated_at": _iso(r.updated_at),
+                "error": r.error,
+            }
             for r in rows
         ]
 

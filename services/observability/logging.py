@@ -15,6 +15,7 @@ import os
 import re
 import sys
 from datetime import UTC, datetime
+from functools import lru_cache
 from typing import Any, TextIO
 
 from services.observability.context import current_request_id
@@ -48,12 +49,20 @@ _RECORD_FIELDS = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {
 }
 
 
+@lru_cache(maxsize=1024)
 def is_secret_key(key: str) -> bool:
     return bool(_SECRET_KEY.search(key))
 
 
+# One cheap search decides whether the three substitutions are needed at all (most log text,
+# e.g. an access line, has none of these words): it keeps a log line in the microseconds.
+_MAYBE_SECRET = re.compile(r"(?i)bearer|basic|key|token|secret|passw|://")
+
+
 def redact_text(text: str) -> str:
     """``text`` with bearer tokens, ``key=value`` credentials and URL passwords masked."""
+    if not _MAYBE_SECRET.search(text):
+        return text
     for pattern, repl in _SECRET_TEXT:
         text = pattern.sub(repl, text)
     return text
@@ -96,9 +105,12 @@ class JsonFormatter(logging.Formatter):
         rid = getattr(record, "request_id", None) or current_request_id()
         if rid:
             out["request_id"] = rid
+        # Access lines arrive already redacted (``_laqa_clean``): skipping a second pass keeps
+        # the per-request cost low; anything else logged is redacted here.
+        clean = getattr(record, "_laqa_clean", False)
         for key, value in vars(record).items():
             if key not in _RECORD_FIELDS and key not in out and not key.startswith("_"):
-                out[key] = redact(value, key)
+                out[key] = value if clean else redact(value, key)
         if record.exc_info:
             out["exc_info"] = redact_text(self.formatException(record.exc_info))
         return json.dumps(out, default=str, ensure_ascii=False)
@@ -115,7 +127,9 @@ class TextFormatter(logging.Formatter):
             if k not in _RECORD_FIELDS and k != "request_id" and not k.startswith("_")
         )
         ts = datetime.fromtimestamp(record.created, UTC).strftime("%H:%M:%S.%f")[:-3]
-        line = f"{ts} {record.levelname:<7} {record.name} [{rid}] {redact_text(record.getMessage())}"
+        line = (
+            f"{ts} {record.levelname:<7} {record.name} [{rid}] {redact_text(record.getMessage())}"
+        )
         return f"{line} {extras}".rstrip()
 
 
@@ -164,13 +178,21 @@ def log_request(
     """The one access line per request: error level for 5xx (alerts key on it), debug level
     for ``quiet`` ones (probes, scrapes), info otherwise."""
     level = logging.ERROR if status >= 500 else logging.DEBUG if quiet else logging.INFO
-    logging.getLogger(ACCESS_LOGGER).log(
+    logger = logging.getLogger(ACCESS_LOGGER)
+    if not logger.isEnabledFor(level):
+        return
+    path = redact_text(path)
+    # makeRecord + handle rather than logger.log: the caller's frame is always this function,
+    # so the stack walk logging would do to find it is pure per-request cost.
+    record = logger.makeRecord(
+        ACCESS_LOGGER,
         level,
+        __file__,
+        0,
         "%s %s %d %.1fms",
-        method,
-        path,
-        status,
-        latency_ms,
+        (method, path, status, latency_ms),
+        None,
+        func="log_request",
         extra={
             "method": method,
             "path": path,
@@ -181,5 +203,7 @@ def log_request(
             "request_id": request_id,
             "client": client,
             "service": service,
+            "_laqa_clean": True,
         },
     )
+    logger.handle(record)

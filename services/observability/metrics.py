@@ -16,7 +16,8 @@ Metric names (all documented in ``docs/observability.md``):
 - ``laqa_http_requests_total{service,method,route,status}``
 - ``laqa_http_request_duration_seconds{service,method,route,status}`` (histogram)
 - ``laqa_http_requests_in_flight{service}``
-- ``laqa_job_duration_seconds{kind,outcome}`` (histogram), ``laqa_jobs_finished_total{kind,outcome}``
+- ``laqa_job_duration_seconds{kind,outcome}`` (histogram)
+- ``laqa_jobs_finished_total{kind,outcome}``
 - ``laqa_solver_duration_seconds{solver,status}`` (histogram)
 - ``laqa_queue_depth{queue}``
 - ``laqa_frames_ingested_total{status}``
@@ -211,8 +212,9 @@ class JobsTableCollector(Collector):
         return [(str(k), str(s), int(n)) for k, s, n in rows]
 
     def collect(self) -> Iterable[GaugeMetricFamily]:
-        fam = GaugeMetricFamily("laqa_jobs", "Jobs in the jobs table by kind and state.",
-                                labels=["kind", "state"])
+        fam = GaugeMetricFamily(
+            "laqa_jobs", "Jobs in the jobs table by kind and state.", labels=["kind", "state"]
+        )
         for kind, state, n in self._cache.get(self._read):
             fam.add_metric([kind, state], n)
         yield fam
@@ -255,14 +257,18 @@ class MemorySizeCollector(Collector):
 
     def collect(self) -> Iterable[GaugeMetricFamily]:
         rows, up = self._cache.get(self._read)
-        fam = GaugeMetricFamily("laqa_memory_rows", "Rows in a Milvus memory collection.",
-                                labels=["prefix", "collection"])
+        fam = GaugeMetricFamily(
+            "laqa_memory_rows",
+            "Rows in a Milvus memory collection.",
+            labels=["prefix", "collection"],
+        )
         for prefix, collection, n in rows:
             fam.add_metric([prefix, collection], n)
         yield fam
         if up is not None:
-            yield GaugeMetricFamily("laqa_memory_up", "1 if Milvus answered the last count.",
-                                    value=up)
+            yield GaugeMetricFamily(
+                "laqa_memory_up", "1 if Milvus answered the last count.", value=up
+            )
 
 
 _installed: list[Collector] = []

@@ -9,6 +9,7 @@ check is bounded by a timeout: a probe that hangs is a failed probe.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -98,10 +99,8 @@ def milvus_check(
             try:
                 names = client.list_collections(timeout=timeout_s)
             finally:
-                try:
+                with contextlib.suppress(Exception):
                     client.close()
-                except Exception:  # noqa: BLE001
-                    pass
         except Exception as exc:  # noqa: BLE001
             return name, False, f"{_safe_url(target)}: {_error(exc)}"
         return name, True, f"{_safe_url(target)}: {len(names)} collections"
@@ -147,9 +146,7 @@ def http_check(name: str, url: str, *, timeout_s: float = DEFAULT_TIMEOUT_S) -> 
     return check
 
 
-def llm_backend_check(
-    *, kind: str = "llm", timeout_s: float = DEFAULT_TIMEOUT_S
-) -> ReadinessCheck:
+def llm_backend_check(*, kind: str = "llm", timeout_s: float = DEFAULT_TIMEOUT_S) -> ReadinessCheck:
     """The configured model backend (``kind`` = ``llm`` or ``caption``) can serve.
 
     ``extractive`` / ``provided`` need nothing; ``openai`` must answer ``GET {base_url}/models``;
@@ -221,7 +218,11 @@ def run_checks(
     for i, res in enumerate(results):
         if res is None:
             label = getattr(checks[i], "__name__", f"check{i}")
-            res = {"name": label, "ok": False, "detail": f"timed out after {timeout_s:.1f}s",
-                   "latency_ms": round(timeout_s * 1000, 1)}
+            res = {
+                "name": label,
+                "ok": False,
+                "detail": f"timed out after {timeout_s:.1f}s",
+                "latency_ms": round(timeout_s * 1000, 1),
+            }
         out.append(res)
     return out

@@ -53,6 +53,8 @@ TERMINAL = frozenset({"closed", "failed"})
 NEXT = dict(zip(STATES[:-1], STATES[1:], strict=True))
 LEASE_S = 60.0
 CRASH_ENV = "LAQA_ORCHESTRATOR_CRASH_AT"
+RATE_SLACK = 1e-5
+"""Relative slack on delivered bits: minimal powers meet rates only to the solver's tolerance."""
 
 Progress = Callable[[str, dict[str, Any]], None]
 
@@ -382,6 +384,12 @@ def _exam_body(ctx: Context, uav_ids: list[str]) -> dict[str, Any]:
             body[key] = exam[key]
     if ctx.params.get("eta_prior") is not None:
         body["eta_prior"] = ctx.params["eta_prior"]
+    else:  # the data-size prior on the full memories S_k (GAE alone only sees the pilots)
+        with session_scope(ctx.engine) as s:
+            sizes = {u.uav_id: u.payload_bits for u in uavs_of(s, ctx.round_id)}
+        total = sum(sizes.get(u, 0.0) for u in uav_ids)
+        if total > 0:
+            body["eta_prior"] = {u: sizes.get(u, 0.0) / total for u in uav_ids}
     return body
 
 
@@ -586,7 +594,7 @@ def step_ingest_uploads(ctx: Context) -> dict[str, Any]:
                 pilot_time_s=pilot_time_s,
             )
             frac = min(1.0, bits / max(u.payload_bits - u.pilot_bits, 1.0))
-            if frac < 1.0 - 1e-9:
+            if frac < 1.0 - RATE_SLACK:
                 limit = int(math.floor(frac * len(frames)))
         start = u.frames_uploaded
         for i in range(start, limit, batch):
@@ -822,7 +830,7 @@ def update_channel(
                 deadline_s=float(budgets["deadline_s"]),
                 pilot_time_s=pilot_time_s,
             )
-            if bits + 1e-6 < u.payload_bits - u.pilot_bits:
+            if bits < (u.payload_bits - u.pilot_bits) * (1.0 - RATE_SLACK):
                 at_risk.append(u.uav_id)
     return {
         "round_id": round_id,

@@ -82,9 +82,11 @@ def create_round(session: Session, *, body: RoundCreate) -> int:
             )
     if body.eta_prior is not None:
         unknown = sorted(set(body.eta_prior) - {c["id"] for c in candidates})
-        if unknown:
+        missing = [c["id"] for c in candidates if c["id"] not in body.eta_prior]
+        if unknown or missing:
             raise InvalidInput(
-                f"eta_prior: {unknown} are not candidates", details={"field": "eta_prior"}
+                f"eta_prior: needs one weight per candidate (unknown {unknown}, missing {missing})",
+                details={"field": "eta_prior", "unknown": unknown, "missing": missing},
             )
         for c in candidates:
             if c["id"] in body.eta_prior:

@@ -245,7 +245,9 @@ def _extractive(
         if time.monotonic() > deadline:
             trace.append({"step": "timeout", "round": rounds})
             break
-        found, _ = mentioning(parsed, pool.all(), lexicon=lex)
+        found, grade = mentioning(parsed, pool.all(), lexicon=lex)
+        if found and grade == "weak" and queries:
+            found = []  # a colourless mention of a coloured target: look for a better one
         if found and parsed.family in ("yes_no", "which", "when"):
             break
         if found and parsed.family == "where":
@@ -259,8 +261,8 @@ def _extractive(
                 rounds,
                 "search_position",
                 {"xyz": centre, "k": top_k, "radius_m": POSITION_ROUND_RADIUS_M},
-                lambda: retriever.search_position(
-                    centre, k=top_k, radius_m=POSITION_ROUND_RADIUS_M
+                lambda c=centre: retriever.search_position(
+                    c, k=top_k, radius_m=POSITION_ROUND_RADIUS_M
                 ),
             )
             trace[-1]["new"] = pool.add(hits)
@@ -333,9 +335,7 @@ def _corroborate(
             )
             trace[-1]["step"] = "corroborate"
             neighbours = [
-                evidence_from_hit(h)
-                for h in hits
-                if int(getattr(h, "id", -1)) != ev.memory_id
+                evidence_from_hit(h) for h in hits if int(getattr(h, "id", -1)) != ev.memory_id
             ]
             if not neighbours:
                 continue
@@ -433,9 +433,7 @@ def _ask_json(
     msgs = list(messages)
     for attempt in range(1, max_attempts + 1):
         try:
-            raw = llm.complete_json(
-                msgs, schema=_schema(model), name=name, max_tokens=max_tokens
-            )
+            raw = llm.complete_json(msgs, schema=_schema(model), name=name, max_tokens=max_tokens)
         except BackendUnavailable:
             raise
         except AppError as exc:  # InvalidLLMOutput: the model's fault, an invalid run
@@ -570,16 +568,22 @@ def _run_tool(
             {"xyz": pos, "k": top_k, "radius_m": radius},
             lambda: retriever.search_position(pos, k=top_k, radius_m=radius),
         )
-    if step.action == "search_time" and step.t0 is not None and step.t1 is not None:
-        if math.isfinite(step.t0) and math.isfinite(step.t1) and step.t0 <= step.t1:
-            t0, t1 = step.t0, step.t1
-            return _timed_tool(
-                trace,
-                round_no,
-                "search_time",
-                {"t0": t0, "t1": t1, "k": top_k},
-                lambda: retriever.search_time(t0, t1, k=top_k),
-            )
+    t0, t1 = step.t0, step.t1
+    if (
+        step.action == "search_time"
+        and t0 is not None
+        and t1 is not None
+        and math.isfinite(t0)
+        and math.isfinite(t1)
+        and t0 <= t1
+    ):
+        return _timed_tool(
+            trace,
+            round_no,
+            "search_time",
+            {"t0": t0, "t1": t1, "k": top_k},
+            lambda: retriever.search_time(t0, t1, k=top_k),
+        )
     query = (step.query or "").strip() or question
     return _timed_tool(
         trace,

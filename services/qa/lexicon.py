@@ -26,6 +26,7 @@ _SHADES = frozenset({"dark", "light"})
 
 _NEGATORS = frozenset({"no", "without", "not", "never", "nor", "none"})
 _LIST_JOINERS = frozenset({"or", "and", "nor"})
+_BREAKERS = frozenset({"and", "or", "with", "of", "in", "on", "at", "near", "by"})
 _STOPWORDS = frozenset(
     {
         "a", "an", "the", "some", "any", "one", "two", "three", "four", "several", "many", "is",
@@ -163,8 +164,12 @@ GENERAL_ENTITIES: tuple[Entity, ...] = (
     _e("fountain", "landmark", ""),
     _e("fire hydrant", "landmark", "hydrant"),
     _e("fire station", "landmark", "firehouse", "building"),
-    _e("residential building", "landmark", "apartment building,apartment block,apartments",
-       "building"),
+    _e(
+        "residential building",
+        "landmark",
+        "apartment building,apartment block,apartments",
+        "building",
+    ),
     _e("building", "landmark", "office building,tower block,structure,skyscraper"),
     _e("house", "landmark", "home,cottage,villa", "building"),
     _e("church", "landmark", "chapel,cathedral", "building"),
@@ -249,9 +254,7 @@ class Lexicon:
         return out
 
 
-def _modifiers(
-    toks: list[str], start: int, floor: int = 0
-) -> tuple[str | None, tuple[str, ...]]:
+def _modifiers(toks: list[str], start: int, floor: int = 0) -> tuple[str | None, tuple[str, ...]]:
     """The colour and other adjectives in the few tokens before an entity ("a big red car")."""
     colour = None
     attrs: list[str] = []
@@ -263,9 +266,7 @@ def _modifiers(
                 colour = _COLOUR_CANON.get(tok, tok)
         elif tok in _SHADES:
             pass
-        elif tok in _STOPWORDS:
-            break
-        elif tok in _NEGATORS or tok in {"and", "or", "with", "of", "in", "on", "at", "near", "by"}:
+        elif tok in _STOPWORDS or tok in _NEGATORS or tok in _BREAKERS:
             break
         else:
             attrs.append(tok)
@@ -350,9 +351,9 @@ def matches(target: Entity, colour: str | None, mention: Mention) -> str | None:
     if target.label not in ment.kinds:
         # "a blue vehicle" in a caption is a blue car to a question about one
         # (only with a colour on both sides: "a vehicle" alone says nothing about a car)
-        if ment.label == ment.category and target.category == ment.label:
-            if colour is not None and mention.colour == colour:
-                return "strong"
+        generic = ment.label == ment.category and target.category == ment.label
+        if generic and colour is not None and mention.colour == colour:
+            return "strong"
         return None
     if colour is None or mention.colour == colour:
         return "strong"

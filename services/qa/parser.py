@@ -20,8 +20,8 @@ Family = Literal["yes_no", "where", "which", "when", "unknown"]
 _ROBOT = r"(?:uavs?|drones?|aircraft|quadcopters?|copters?|cameras?|robots?|agents?|units?)"
 _WHICH = [
     rf"\b(?:which|what|whose)\s+(?:of\s+the\s+)?{_ROBOT}\b",
-    rf"\bwho\s+(?:saw|seen|has\s+seen|filmed|spotted|observed|captured|recorded|detected|noticed|"
-    rf"photographed|imaged|reported|sees|sighted)\b",
+    r"\bwho\s+(?:saw|seen|has\s+seen|filmed|spotted|observed|captured|recorded|detected|noticed|"
+    r"photographed|imaged|reported|sees|sighted)\b",
     rf"\b(?:by|from)\s+which\s+{_ROBOT}\b",
     rf"\b{_ROBOT}\s+(?:ids?|names?)\b",
     r"\bwhich\s+ones?\b.*\b(?:saw|seen|filmed|spotted|observed|captured|recorded)\b",
@@ -68,8 +68,8 @@ _NOISE_WORDS = frozenset(
         "locate", "time", "appear", "appeared", "show", "up", "showed", "can", "could", "tell",
         "know", "if", "whether", "has", "have", "had", "been", "in", "memory", "it", "its", "get",
         "go", "how", "navigate", "sign", "like", "anything", "around", "by", "from", "and", "or",
-        "did", "ago", "long", "first", "last", "would", "will", "this", "that", "area", "scene",
-        "sees", "saw", "photographed", "reported", "say", "thing", "moment", "timestamp", "on",
+        "ago", "long", "first", "last", "would", "will", "this", "that", "area", "scene",
+        "sees", "photographed", "reported", "say", "thing", "moment", "timestamp", "on",
         "whereabouts", "pinpoint", "ones", "one", "exist", "exists", "current", "currently",
         "right", "now", "aircraft", "robot", "dog", "ids", "id", "name", "names",
     }
@@ -153,7 +153,9 @@ def parse_question(question: str, *, lexicon: Lexicon | None = None) -> ParsedQu
 def _free_phrase(question: str) -> tuple[Entity | None, str | None]:
     """The content words of a question the lexicon does not cover ("is there a windmill?")."""
     words = [singular(t) for t in tokens(question) if t not in _NOISE_WORDS]
-    words = [w for w in words if w not in _NOISE_WORDS and w not in _ROBOT_WORDS and not w.isdigit()]
+    words = [
+        w for w in words if w not in _NOISE_WORDS and w not in _ROBOT_WORDS and not w.isdigit()
+    ]
     colour = next((w for w in words if w in COLOURS), None)
     words = [w for w in words if w not in COLOURS]
     if not words or len(words) > 4:

@@ -185,8 +185,10 @@ def read(
         points, source = _positions(parsed, frames, lex)
         arr = np.asarray(points, dtype=float)
         pos = [round(float(v), 3) for v in arr[medoid_index(arr[:, :2])]]
-        how = "as projected from the camera" if source == "projected_detection" else (
-            "from the drone's position when it saw it"
+        how = (
+            "as projected from the camera"
+            if source == "projected_detection"
+            else ("from the drone's position when it saw it")
         )
         return ReaderAnswer(
             "where",

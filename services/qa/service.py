@@ -66,9 +66,7 @@ class _EmptyTolerantRetriever:
 def memory_filter(request: AskRequest) -> MemoryFilter | None:
     """The memory view a request may read (UAVs, time window, memory version)."""
     window = tuple(request.time_window) if request.time_window is not None else None
-    f = MemoryFilter(
-        uav_ids=request.uav_ids, time_window=window, max_round=request.memory_version
-    )
+    f = MemoryFilter(uav_ids=request.uav_ids, time_window=window, max_round=request.memory_version)
     return None if f.is_empty() else f
 
 
@@ -176,7 +174,11 @@ def to_read(
         for ev in result.evidence
     ]
     answer = result.answer
-    if position is not None and result.position is not None and transform is not frames_mod.IDENTITY:
+    if (
+        position is not None
+        and result.position is not None
+        and transform is not frames_mod.IDENTITY
+    ):
         answer = (
             f"{answer} In frame {frame_name!r}: [{position[0]:.2f}, {position[1]:.2f}, "
             f"{position[2]:.2f}]."

@@ -16,6 +16,7 @@ suite stays green and the mark fails loudly once the owner fixes it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from typing import Any
 
@@ -34,7 +35,7 @@ from schemathesis.checks import (
 
 from tests.api_contract.spec import operations, service_specs
 
-MAX_EXAMPLES = int(os.environ.get("LAQA_FUZZ_EXAMPLES", "12"))
+MAX_EXAMPLES = int(os.environ.get("LAQA_FUZZ_EXAMPLES", "10"))
 CHECKS = [
     not_a_server_error,
     status_code_conformance,
@@ -45,21 +46,21 @@ PROBES = {("GET", "/healthz"), ("GET", "/readyz")}
 FUZZ_SERVICES = ("ingestion", "qa", "allocation", "gae", "orchestrator")
 
 # (METHOD, path) -> reason. Every entry is a defect seen by this file, described in the report.
-_VALIDATION_422 = (
-    "422 body is ErrorBody but the spec documents FastAPI's HTTPValidationError "
-    "(route lacks error_responses(422); shared fix in create_app)"
+_NAIVE_TIME = (
+    "created_at/updated_at serialised without a UTC offset (e.g. '2026-12-13T11:21:38'): not an "
+    "RFC 3339 date-time as the spec's format: date-time promises (SQLite returns naive datetimes)"
 )
 KNOWN: dict[tuple[str, str], str] = {
-    ("GET", "/uavs/{uav_id}/frames"): _VALIDATION_422,
-    ("POST", "/frames/retry-pending"): _VALIDATION_422,
-    ("GET", "/frames/{frame_id}"): _VALIDATION_422,
-    ("GET", "/frames/{frame_id}/image"): _VALIDATION_422,
-    ("GET", "/jobs/{job_id}"): _VALIDATION_422,
-    ("GET", "/rounds/{round_id}"): _VALIDATION_422,
-    ("GET", "/rounds/{round_id}/decision"): _VALIDATION_422,
-    ("POST", "/rounds/{round_id}/close"): _VALIDATION_422,
-    ("POST", "/rounds/{round_id}/resume"): _VALIDATION_422,
-    ("POST", "/jobs/{job_id}/cancel"): _VALIDATION_422,
+    ("POST", "/uavs"): _NAIVE_TIME,
+    ("GET", "/uavs"): _NAIVE_TIME,
+    ("GET", "/uavs/{uav_id}"): _NAIVE_TIME,
+    ("GET", "/uavs/{uav_id}/frames"): _NAIVE_TIME,
+    ("GET", "/frames/{frame_id}"): _NAIVE_TIME,
+    ("GET", "/memories"): (
+        "500: a uav_id with a control character (e.g. '\\x10') is quoted by "
+        "services/memory/schemas.py quote() as JSON '\\u0010', which Milvus rejects "
+        "('unknown escape sequence \\u'); MilvusException surfaces as internal_error"
+    ),
 }
 
 
@@ -87,26 +88,83 @@ def _live_schema(url: str) -> Any:
     return _schemas[url]
 
 
-def _no_background_rounds(case: Any) -> Any:
-    if case.method == "POST" and case.path == "/rounds" and isinstance(case.body, dict):
-        case.body["start"] = False
+def _bounded(case: Any) -> Any:
+    """Keep each request's cost bounded: rounds are not driven in the background, and /ask and
+    /exams stay on the configured backend (``backend: transformers`` would load and de-quantize
+    a local GGUF model inside the request, over a minute here: reported, not fuzzed)."""
+    if case.method == "POST" and isinstance(case.body, dict):
+        if case.path == "/rounds":
+            case.body["start"] = False
+        if case.path in ("/ask", "/exams"):
+            case.body.pop("backend", None)
     return case
+
+
+def _json_encodable(case: Any) -> bool:
+    """Raw byte/str bodies under a JSON content type are covered (precisely, with their own
+    finding) by ``test_undecodable_bodies_are_clean_422s``; keeping them out here lets the
+    fuzzer reach each operation's other answers."""
+    return not isinstance(case.body, (bytes, bytearray, str))
 
 
 def _strategy(operation: Any) -> st.SearchStrategy[Any]:
     strategies = [operation.as_strategy(GenerationMode.POSITIVE)]
-    try:
+    # an operation without inputs has no negative cases
+    with contextlib.suppress(Exception):
         strategies.append(operation.as_strategy(GenerationMode.NEGATIVE))
-    except Exception:  # noqa: BLE001 - an operation without inputs has no negative cases
-        pass
-    return st.one_of(strategies).map(_no_background_rounds)
+    return st.one_of(strategies).filter(_json_encodable).map(_bounded)
+
+
+@pytest.fixture(scope="module")
+def seeded(client: httpx.Client) -> dict[str, Any]:
+    """Real rows for every kind of id, so read operations answer real bodies (not just 404s)
+    whatever order the tests run in; ids that could not be made are simply absent."""
+    ids: dict[str, Any] = {"uav_id": "uav-seed"}
+    assert client.post("/uavs", json={"id": "uav-seed"}).status_code in (200, 201)
+    frame = {"index": 0, "time": 1.0, "pose": [10, 20, 30, 0, 0, 0], "caption": "a red fire truck"}
+    r = client.post("/uavs/uav-seed/frames/batch", json={"frames": [frame]})
+    assert r.status_code in (200, 201), r.text
+    ids["frame_id"] = r.json()["frames"][0]["id"]
+    r = client.post("/ask", json={"question": "Is there a fire truck?"})
+    if r.status_code == 200:
+        ids["ask_id"] = r.json()["id"]
+    eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    cf = {"name": "site-a", "rotation": eye, "translation": [0.0, 0.0, 0.0]}
+    if client.post("/coordinate-frames", json=cf).status_code in (200, 201):
+        ids["name"] = "site-a"
+    body = {
+        "uavs": [{"id": "uav-seed", "payload_bits": 1e9}],
+        "channel": {"gains": [[1e-9]]},
+        "start": False,
+    }
+    r = client.post("/rounds", json=body)
+    if r.status_code == 202:
+        ids["round_id"] = r.json()["id"]
+        r = client.post("/exams", json={"round_id": ids["round_id"], "uav_ids": ["uav-seed"]})
+        if r.status_code == 202:
+            ids["exam_id"], ids["job_id"] = r.json()["exam_id"], r.json()["job_id"]
+    return ids
+
+
+def _explicit_cases(operation: Any, seeded: dict[str, Any]) -> list[Any]:
+    """One case on real ids for an operation without a body (optional query left out)."""
+    if len(operation.body) or any(p.is_required for p in operation.query):
+        return []
+    names = [p.name for p in operation.path_parameters]
+    if not names or not all(n in seeded for n in names):
+        return []
+    return [operation.Case(path_parameters={n: seeded[n] for n in names})]
 
 
 @pytest.mark.parametrize(("service", "method", "path"), _cases())
-def test_operation_survives_fuzzing(stack: Any, service: str, method: str, path: str) -> None:
+def test_operation_survives_fuzzing(
+    stack: Any, seeded: dict[str, Any], service: str, method: str, path: str
+) -> None:
     url = stack.services[service].url
     operation = _live_schema(url)[path][method]
     seen: list[int] = []
+    for case in _explicit_cases(operation, seeded):
+        seen.append(case.call_and_validate(base_url=url, checks=CHECKS, timeout=60).status_code)
 
     @settings(
         max_examples=MAX_EXAMPLES,
@@ -136,15 +194,90 @@ def test_fuzzing_covers_every_service_operation() -> None:
     assert sum(by_service.values()) >= 25
 
 
-def test_malformed_json_bodies_are_clean_422s(stack: Any) -> None:
-    """Bytes that are not JSON at all (schemathesis always sends JSON): 4xx, one error shape."""
-    for service, path in [("ingestion", "/uavs"), ("qa", "/ask"), ("allocation", "/allocate")]:
-        for raw in (b"{", b"\xff\xfe", b"[1, 2", b'{"a": NaN}', b"null"):
-            r = httpx.post(
-                f"{stack.services[service].url}{path}",
-                content=raw,
-                headers={"content-type": "application/json"},
-                timeout=30,
-            )
-            assert r.status_code == 422, (service, path, raw, r.status_code, r.text)
-            assert set(r.json()["error"]) == {"code", "message", "details"}
+MALFORMED_TARGETS = [("ingestion", "/uavs"), ("qa", "/ask"), ("allocation", "/allocate")]
+
+
+def _post_raw(stack: Any, service: str, path: str, raw: bytes) -> httpx.Response:
+    return httpx.post(
+        f"{stack.services[service].url}{path}",
+        content=raw,
+        headers={"content-type": "application/json"},
+        timeout=30,
+    )
+
+
+@pytest.mark.parametrize("raw", [b"{", b"[1, 2", b'{"a": NaN}', b"null", b"", b'"text"'])
+def test_malformed_json_bodies_are_clean_422s(stack: Any, raw: bytes) -> None:
+    """Bodies that are not the JSON a route wants: 422 in the one error shape, nothing stored."""
+    for service, path in MALFORMED_TARGETS:
+        r = _post_raw(stack, service, path, raw)
+        assert r.status_code == 422, (service, path, raw, r.status_code, r.text)
+        assert set(r.json()["error"]) == {"code", "message", "details"}
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="a JSON body that is not UTF-8 gets FastAPI's 400 'There was an error parsing the "
+    "body', a status no route documents (fix in shared code: api/errors.py could answer 422 "
+    "validation_error, or error_responses could document 400)",
+)
+@pytest.mark.parametrize("raw", [b'{"id": "\xc3\x28"}', b"\x80{}"])
+def test_undecodable_bodies_are_clean_422s(stack: Any, raw: bytes) -> None:
+    for service, path in MALFORMED_TARGETS:
+        r = _post_raw(stack, service, path, raw)
+        assert r.status_code == 422, (service, path, raw, r.status_code, r.text)
+
+
+# Exact inputs of the 5xx the fuzzer found, pinned so they stay caught whatever the fuzzer's
+# seed reaches next time. Each flips loudly (strict) once its owner fixes it.
+FOUND_5XX = [
+    pytest.param(
+        "allocation",
+        "POST",
+        "/allocate",
+        {
+            "uavs": [
+                {"id": "a", "qom": 0.5, "payload_bits": 1e8, "pilot_bits": 1e6},
+                {"id": "b", "qom": 0.5, "payload_bits": 1e8, "pilot_bits": 1e6},
+            ],
+            "channel": {"gains": []},
+            "bandwidth_hz": 1e7,
+            "noise_power_w": 1e-10,
+            "deadline_s": 600,
+            "p_max_w": 0.1,
+            "p_sum_w": 0.3,
+        },
+        None,
+        id="allocate-empty-gains",
+        marks=pytest.mark.xfail(
+            strict=True,
+            reason="services/allocation/service.py:75 build_instance reshapes gains [] for K=2: "
+            "ValueError 'cannot reshape array of size 0 into shape (0,newaxis)' -> 500",
+        ),
+    ),
+    pytest.param(
+        "ingestion",
+        "GET",
+        "/memories",
+        None,
+        {"uav_id": "uav\x10x", "k": 3},
+        id="memories-control-char-uav",
+        marks=pytest.mark.xfail(
+            strict=True,
+            reason="services/memory/schemas.py quote(): json.dumps escapes '\\x10' as '\\u0010',"
+            " Milvus rejects the \\u escape -> MilvusException -> 500 internal_error",
+        ),
+    ),
+]
+
+
+@pytest.mark.parametrize(("service", "method", "path", "body", "query"), FOUND_5XX)
+def test_found_inputs_are_clean_4xx_or_success(
+    stack: Any, service: str, method: str, path: str, body: Any, query: Any
+) -> None:
+    r = httpx.request(
+        method, f"{stack.services[service].url}{path}", json=body, params=query, timeout=60
+    )
+    assert r.status_code < 500, (r.status_code, r.text[:500])
+    if r.status_code >= 400:
+        assert set(r.json()["error"]) == {"code", "message", "details"}

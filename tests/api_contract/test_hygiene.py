@@ -94,7 +94,8 @@ def test_uploaded_file_name_never_becomes_a_path(
     assert {p: p.exists() for p in escaped} == before
     digest = sha256_hex(image)
     assert blob_root / digest[:2] / digest[2:4] / digest in _blob_files(stack)
-    assert all(len(p.name) == 64 and p.resolve().is_relative_to(blob_root) for p in _blob_files(stack))
+    for p in _blob_files(stack):
+        assert len(p.name) == 64 and p.resolve().is_relative_to(blob_root), p
     assert filename not in json.dumps(frame)  # the client's name is not echoed as a location
     got = client.get(f"/frames/{frame['id']}/image")
     assert got.status_code == 200 and got.content == image

@@ -68,10 +68,19 @@ def seed(database_url: str, blob_root: Path) -> dict[str, object]:
             for i in range(12):
                 image = _png((30 + 60 * k, 90, 160)) if i % 4 == 0 else None
                 f = Frame(
-                    uav_id=u, index=i, time=10.0 * i, x=100.0 * k + 15.0 * i,
-                    y=50.0 * k + 8.0 * i * (1 if k % 2 else -1), z=40.0, roll=0.0, pitch=0.0,
-                    yaw=0.0, payload_bits=8_000_000, caption=f"{u} frame {i}: road and houses",
-                    caption_source="provided", status="stored",
+                    uav_id=u,
+                    index=i,
+                    time=10.0 * i,
+                    x=100.0 * k + 15.0 * i,
+                    y=50.0 * k + 8.0 * i * (1 if k % 2 else -1),
+                    z=40.0,
+                    roll=0.0,
+                    pitch=0.0,
+                    yaw=0.0,
+                    payload_bits=8_000_000,
+                    caption=f"{u} frame {i}: road and houses",
+                    caption_source="provided",
+                    status="stored",
                     image_sha256=blobs.put(image) if image else None,
                 )
                 s.add(f)
@@ -79,45 +88,95 @@ def seed(database_url: str, blob_root: Path) -> dict[str, object]:
                 frame_ids[(u, i)] = f.id
                 s.add(Memory(frame_id=f.id, round_id=0))
         s.add(Round(id=ROUND_ID - 1, state="closed", params={"uav_ids": ["uav-a"]}))
-        s.add(Round(id=ROUND_ID, state="uploading", params={"uav_ids": ["uav-a", "uav-b", "uav-c"]}))
+        s.add(
+            Round(id=ROUND_ID, state="uploading", params={"uav_ids": ["uav-a", "uav-b", "uav-c"]})
+        )
         s.flush()
         s.add(RoundDetail(round_id=ROUND_ID, decision={"selected": ["uav-a", "uav-b"]}))
         for pos, (u, sel, p, q) in enumerate(
             [("uav-a", True, 0.12, 0.61), ("uav-b", True, 0.18, 0.83), ("uav-c", False, None, 0.22)]
         ):
-            s.add(RoundUav(round_id=ROUND_ID, uav_id=u, position=pos, selected=sel, power_w=p,
-                           qom=q, score=q, eta=0.5, frames_total=12, frames_uploaded=6 if sel else 0,
-                           frames_stored=5 if sel else 0,
-                           upload_status="uploading" if sel else "not_selected"))
+            s.add(
+                RoundUav(
+                    round_id=ROUND_ID,
+                    uav_id=u,
+                    position=pos,
+                    selected=sel,
+                    power_w=p,
+                    qom=q,
+                    score=q,
+                    eta=0.5,
+                    frames_total=12,
+                    frames_uploaded=6 if sel else 0,
+                    frames_stored=5 if sel else 0,
+                    upload_status="uploading" if sel else "not_selected",
+                )
+            )
         s.add(RoundEvent(round_id=ROUND_ID, seq=1, from_state="created", to_state="examining"))
         s.add(RoundEvent(round_id=ROUND_ID, seq=2, from_state="examining", to_state="uploading"))
         with_image, without = frame_ids[("uav-b", 4)], frame_ids[("uav-b", 5)]
         evidence = [
-            {"memory_id": with_image, "caption": "red fire truck by the depot", "uav_id": "uav-b",
-             "pose": [115.0, 82.0, 40.0, 0.0, 0.0, 0.0], "time": 40.0, "score": 0.91},
-            {"memory_id": without, "caption": "depot roof", "uav_id": "uav-b",
-             "pose": [175.0, 90.0, 40.0, 0.0, 0.0, 0.0], "time": 50.0, "score": 0.55},
+            {
+                "memory_id": with_image,
+                "caption": "red fire truck by the depot",
+                "uav_id": "uav-b",
+                "pose": [115.0, 82.0, 40.0, 0.0, 0.0, 0.0],
+                "time": 40.0,
+                "score": 0.91,
+            },
+            {
+                "memory_id": without,
+                "caption": "depot roof",
+                "uav_id": "uav-b",
+                "pose": [175.0, 90.0, 40.0, 0.0, 0.0, 0.0],
+                "time": 50.0,
+                "score": 0.55,
+            },
         ]
         for n, (qid, question, answer) in enumerate(
             [("ask-old", "Where is the ambulance?", "unknown"), ("ask-new", QUESTION, ANSWER)]
         ):
-            s.add(Ask(id=qid, question=question, answer_type="yes_no", backend="extractive",
-                      request={"question": question},
-                      response={"id": qid, "question": question, "answer": answer,
-                                "type": "yes_no", "yes_no": True, "uav_ids": ["uav-b"],
-                                "evidence": evidence if n else []},
-                      trace=[], latency_ms=12.5 + n, created_at=now - timedelta(minutes=5 - n)))
+            s.add(
+                Ask(
+                    id=qid,
+                    question=question,
+                    answer_type="yes_no",
+                    backend="extractive",
+                    request={"question": question},
+                    response={
+                        "id": qid,
+                        "question": question,
+                        "answer": answer,
+                        "type": "yes_no",
+                        "yes_no": True,
+                        "uav_ids": ["uav-b"],
+                        "evidence": evidence if n else [],
+                    },
+                    trace=[],
+                    latency_ms=12.5 + n,
+                    created_at=now - timedelta(minutes=5 - n),
+                )
+            )
         for j, (state, done, total) in enumerate(
             [("succeeded", 30, 30), ("running", 12, 30), ("queued", 0, 30)]
         ):
-            s.add(Job(id=f"job-{j}", kind="exam", state=state, progress_done=done,
-                      progress_total=total, params={}, created_at=now - timedelta(minutes=9 - j),
-                      updated_at=now - timedelta(minutes=3 - j)))
+            s.add(
+                Job(
+                    id=f"job-{j}",
+                    kind="exam",
+                    state=state,
+                    progress_done=done,
+                    progress_total=total,
+                    params={},
+                    created_at=now - timedelta(minutes=9 - j),
+                    updated_at=now - timedelta(minutes=3 - j),
+                )
+            )
     engine.dispose()
     return {"with_image": with_image, "without_image": without}
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="package")
 def seeded_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Seeded]:
     from services.memory.server import free_port
 
@@ -134,9 +193,21 @@ def seeded_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Seeded]:
     env.pop("LAQA_DATABASE_URL", None)
     log = open(data_dir.parent / "uvicorn.log", "wb")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "api.main:app", "--host", "127.0.0.1", "--port",
-         str(port), "--no-access-log"],
-        cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "api.main:app",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--no-access-log",
+        ],
+        cwd=REPO,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
     )
     url = f"http://127.0.0.1:{port}"
     try:
@@ -152,10 +223,16 @@ def seeded_stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Seeded]:
             if time.monotonic() > deadline:
                 raise RuntimeError("api.main did not start in 120 s")
             time.sleep(0.3)
-        yield Seeded(url=url, round_id=ROUND_ID, question=QUESTION, answer=ANSWER,
-                     frame_with_image=int(ids["with_image"]),
-                     frame_without_image=int(ids["without_image"]), ask_id="ask-new",
-                     data_dir=data_dir)
+        yield Seeded(
+            url=url,
+            round_id=ROUND_ID,
+            question=QUESTION,
+            answer=ANSWER,
+            frame_with_image=int(ids["with_image"]),
+            frame_without_image=int(ids["without_image"]),
+            ask_id="ask-new",
+            data_dir=data_dir,
+        )
     finally:
         proc.terminate()
         try:

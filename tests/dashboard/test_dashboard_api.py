@@ -108,7 +108,9 @@ def test_views_on_seeded_postgres(pg_url: str, tmp_path) -> None:  # type: ignor
             assert rnd is not None and rnd["id"] == 7 and len(rnd["uavs"]) == 3
             asks = views.recent_asks(s, limit=1)
             assert asks[0]["question"].startswith("Is there a red fire truck")
-            assert asks[0]["evidence"][0]["thumbnail_url"].endswith(f"/{ids['with_image']}/thumbnail")
+            assert asks[0]["evidence"][0]["thumbnail_url"].endswith(
+                f"/{ids['with_image']}/thumbnail"
+            )
     finally:
         engine.dispose()
 

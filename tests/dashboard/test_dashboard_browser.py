@@ -6,6 +6,7 @@ Needs Debian's ``chromium`` package (``apt-get install -y chromium``); skipped o
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -55,7 +56,8 @@ def test_dom_shows_the_seeded_round_question_and_jobs(seeded_stack: Seeded, tmp_
     assert seeded_stack.question in dom and seeded_stack.answer.split(":")[0] in dom
     assert 'data-uav="uav-c"' in dom and 'data-job="job-1"' in dom
     assert f"/dashboard/api/frames/{seeded_stack.frame_with_image}/thumbnail" in dom
-    assert "refresh failed" not in dom and "updated " in dom
+    status = re.search(r'<div id="status"[^>]*>([^<]*)</div>', dom)
+    assert status is not None and status.group(1).startswith("updated "), status
 
 
 def test_screenshot_is_a_non_blank_png(seeded_stack: Seeded, tmp_path: Path) -> None:

@@ -33,7 +33,15 @@ def test_demo_runs_one_round_prints_the_table_and_leaves_a_queryable_memory(
 ) -> None:
     out = tmp_path / "demo"
     proc = _laqa(
-        "demo", "--seed", "1", "--uavs", "4", "--frames", "60", "--data-dir", str(out),
+        "demo",
+        "--seed",
+        "1",
+        "--uavs",
+        "4",
+        "--frames",
+        "60",
+        "--data-dir",
+        str(out),
         timeout=420,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -70,6 +78,6 @@ def test_demo_runs_one_round_prints_the_table_and_leaves_a_queryable_memory(
     answer = json.loads(ask.stdout)
     assert answer["type"] == "yes_no"
     assert answer["evidence"], "the answer cites memory frames"
-    assert {e["uav_id"] for e in answer["evidence"]} <= set(
-        methods["MemCen"]["selected"]
-    ) | m0 | {u for m in methods.values() for u in m["selected"]}
+    assert {e["uav_id"] for e in answer["evidence"]} <= set(methods["MemCen"]["selected"]) | m0 | {
+        u for m in methods.values() for u in m["selected"]
+    }

@@ -1,7 +1,9 @@
 """Both backends for real on the SmolLM2-135M GGUF: in-process and behind `transformers serve`.
 
 The model is tiny: it wraps JSON in code fences (the repair path), and answers prose to prose
-prompts, which must end as ``InvalidLLMOutput`` after the retry cap, never as an answer.
+prompts, which must end as ``InvalidLLMOutput`` after the retry cap, never as an answer. The
+schema hint is off: a 135M model echoes a restated schema back instead of following it.
+Token budgets are minimal because this machine generates a few tokens per second under load.
 """
 
 from __future__ import annotations
@@ -32,10 +34,10 @@ PROSE_PROMPT = [{"role": "user", "content": "Write a short poem about the sea."}
 
 def test_local_backend_generates_and_counts_tokens(smollm2_backend) -> None:
     before = smollm2_backend.stats.snapshot()
-    text = smollm2_backend.complete_text([{"role": "user", "content": "Say hello."}], max_tokens=8)
+    text = smollm2_backend.complete_text([{"role": "user", "content": "Say hello."}], max_tokens=4)
     assert isinstance(text, str) and text.strip()
     d = smollm2_backend.stats.diff(smollm2_backend.stats.snapshot(), before)
-    assert d["calls"] == 1 and 0 < d["completion_tokens"] <= 8 and d["prompt_tokens"] > 10
+    assert d["calls"] == 1 and 0 < d["completion_tokens"] <= 4 and d["prompt_tokens"] > 10
 
 
 def test_local_backend_valid_json_passes(smollm2_backend) -> None:
@@ -46,14 +48,16 @@ def test_local_backend_valid_json_passes(smollm2_backend) -> None:
 def test_local_backend_truncated_json_is_an_invalid_run(smollm2_backend) -> None:
     before = smollm2_backend.stats.snapshot()
     with pytest.raises(InvalidLLMOutput) as err:
-        smollm2_backend.complete_json(JSON_PROMPT, schema=YES_NO, name="yes_no", max_tokens=3)
+        smollm2_backend.complete_json(JSON_PROMPT, schema=YES_NO, name="yes_no", max_tokens=2)
     assert err.value.details["attempts"] == 2
     d = smollm2_backend.stats.diff(smollm2_backend.stats.snapshot(), before)
     assert d["calls"] == 2 and d["invalid_runs"] == 1
 
 
 def test_serve_valid_json_reply_passes(transformers_serve) -> None:
-    llm = OpenAIBackend(transformers_serve, model="auto", max_attempts=2, timeout_s=300)
+    llm = OpenAIBackend(
+        transformers_serve, model="auto", max_attempts=2, timeout_s=600, schema_hint=False
+    )
     assert llm.complete_json(JSON_PROMPT, schema=YES_NO, name="yes_no", max_tokens=24) == {
         "answer": "yes"
     }
@@ -61,9 +65,11 @@ def test_serve_valid_json_reply_passes(transformers_serve) -> None:
 
 
 def test_serve_prose_reply_is_an_invalid_run(transformers_serve) -> None:
-    llm = OpenAIBackend(transformers_serve, model="auto", max_attempts=2, timeout_s=300)
+    llm = OpenAIBackend(
+        transformers_serve, model="auto", max_attempts=2, timeout_s=600, schema_hint=False
+    )
     with pytest.raises(InvalidLLMOutput) as err:
-        llm.complete_json(PROSE_PROMPT, schema=COUNT, name="vehicles", max_tokens=24)
+        llm.complete_json(PROSE_PROMPT, schema=COUNT, name="vehicles", max_tokens=12)
     assert llm.stats.calls == 2 and llm.stats.invalid_runs == 1
     last = err.value.details["last_reply"]
     assert last.strip()

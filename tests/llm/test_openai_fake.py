@@ -185,3 +185,25 @@ def test_tool_calls_are_parsed_and_repaired() -> None:
             {"id": "c1", "name": "search_text", "arguments": {"query": "fire truck"}}
         ]
         assert state.requests[0]["tools"] == tools
+
+
+def test_plain_string_prompt_and_positional_schema() -> None:
+    with fake_openai() as (url, state):
+        state.script = [Scripted(content='{"answer": "no"}')]
+        llm = OpenAIBackend(url, model="m")
+        assert llm.complete_json("Is there a fire truck?", SCHEMA) == {"answer": "no"}
+        assert state.requests[0]["messages"][-1] == {
+            "role": "user",
+            "content": "Is there a fire truck?",
+        }
+        with pytest.raises(InvalidInput, match="messages"):
+            llm.complete_json("   ", SCHEMA)
+
+
+def test_schema_hint_can_be_turned_off() -> None:
+    with fake_openai() as (url, state):
+        state.script = [Scripted(content='{"answer": "no"}')]
+        llm = OpenAIBackend(url, model="m", schema_hint=False)
+        llm.complete_json(ASK, SCHEMA)
+        assert state.requests[0]["messages"] == ASK
+        assert state.requests[0]["response_format"]["json_schema"]["schema"] == SCHEMA

@@ -25,7 +25,9 @@ def _samples(body: str, name: str) -> list[tuple[dict[str, str], float]]:
 
 
 def _value(body: str, name: str, **labels: str) -> float:
-    matches = [v for lab, v in _samples(body, name) if all(lab.get(k) == w for k, w in labels.items())]
+    matches = [
+        v for lab, v in _samples(body, name) if all(lab.get(k) == w for k, w in labels.items())
+    ]
     assert len(matches) == 1, (name, labels, matches)
     return matches[0]
 
@@ -58,7 +60,9 @@ def test_request_histogram_by_route_template_and_status() -> None:
     assert _value(body, "laqa_http_requests_total", **bad) == 1
     # Raw paths never become labels: unknown URLs fold into one series.
     assert _value(body, "laqa_http_requests_total", service=service, route="unmatched") == 1
-    assert not any("/items/1" == lab.get("route") for lab, _ in _samples(body, "laqa_http_requests_total"))
+    assert not any(
+        lab.get("route") == "/items/1" for lab, _ in _samples(body, "laqa_http_requests_total")
+    )
     # The in-flight gauge counts the scrape itself while it is being served.
     assert _value(body, "laqa_http_requests_in_flight", service=service) == 1
 
@@ -68,9 +72,8 @@ def test_domain_helpers_are_exposed() -> None:
     solver = "t_pso_" + uuid.uuid4().hex[:6]
     with metrics.track_job(kind):
         pass
-    with pytest.raises(RuntimeError):
-        with metrics.track_job(kind):
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError), metrics.track_job(kind):
+        raise RuntimeError("boom")
     with metrics.track_job(kind) as outcome:
         outcome["outcome"] = "cancelled"
     metrics.observe_solver(solver, 0.003, status="ok")
@@ -83,10 +86,18 @@ def test_domain_helpers_are_exposed() -> None:
     assert "text/plain" in content_type
     for outcome_name in ("succeeded", "failed", "cancelled"):
         assert _value(text_body, "laqa_jobs_finished_total", kind=kind, outcome=outcome_name) == 1
-        assert _value(text_body, "laqa_job_duration_seconds_count", kind=kind, outcome=outcome_name) == 1
+        assert (
+            _value(text_body, "laqa_job_duration_seconds_count", kind=kind, outcome=outcome_name)
+            == 1
+        )
     assert _value(text_body, "laqa_solver_duration_seconds_count", solver=solver, status="ok") == 1
-    assert _value(text_body, "laqa_solver_duration_seconds_sum", solver=solver, status="ok") == pytest.approx(0.003)
-    assert _value(text_body, "laqa_solver_duration_seconds_count", solver=solver, status="infeasible") == 1
+    assert _value(
+        text_body, "laqa_solver_duration_seconds_sum", solver=solver, status="ok"
+    ) == pytest.approx(0.003)
+    assert (
+        _value(text_body, "laqa_solver_duration_seconds_count", solver=solver, status="infeasible")
+        == 1
+    )
     assert _value(text_body, "laqa_queue_depth", queue="t_queue") == 7
     assert _value(text_body, "laqa_frames_ingested_total", status="stored") >= 5
 
@@ -107,9 +118,9 @@ def test_jobs_table_collector(tmp_path) -> None:  # type: ignore[no-untyped-def]
         ):
             conn.execute(
                 text(
-                    "INSERT INTO jobs (id, kind, state, progress_done, progress_total, attempts, "
-                    "max_attempts, params, created_at, updated_at) VALUES (:id, :k, :s, 0, 0, 0, 3, "
-                    "'{}', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)"
+                    "INSERT INTO jobs (id, kind, state, progress_done, progress_total, "
+                    "attempts, max_attempts, params, created_at, updated_at) VALUES "
+                    "(:id, :k, :s, 0, 0, 0, 3, '{}', CURRENT_TIMESTAMP, CURRENT_TIMESTAMP)"
                 ),
                 {"id": f"j{i}", "k": kind, "s": state},
             )
@@ -133,16 +144,31 @@ def test_memory_size_collector(milvus_server, milvus_prefix) -> None:  # type: i
     store.ensure_collections()
     try:
         recs = [
-            MemoryRecord(id=i, uav_id="uav-1", round=0, frame_index=i, time=float(i), x=1.0,
-                         y=2.0, z=30.0, roll=0.0, pitch=0.0, yaw=0.0, caption=f"frame {i}",
-                         embedding=[1.0, 0.0, 0.0, 0.0])
+            MemoryRecord(
+                id=i,
+                uav_id="uav-1",
+                round=0,
+                frame_index=i,
+                time=float(i),
+                x=1.0,
+                y=2.0,
+                z=30.0,
+                roll=0.0,
+                pitch=0.0,
+                yaw=0.0,
+                caption=f"frame {i}",
+                embedding=[1.0, 0.0, 0.0, 0.0],
+            )
             for i in range(1, 4)
         ]
         store.upsert("global", recs)
         collector = metrics.MemorySizeCollector(lambda: [store], ttl_s=0)
         fams = {f.name: f for f in collector.collect()}
-        rows = {s.labels["collection"]: s.value for s in fams["laqa_memory_rows"].samples
-                if s.labels["prefix"] == milvus_prefix}
+        rows = {
+            s.labels["collection"]: s.value
+            for s in fams["laqa_memory_rows"].samples
+            if s.labels["prefix"] == milvus_prefix
+        }
         assert rows == {"global": 3, "candidate": 0}
         assert fams["laqa_memory_up"].samples[0].value == 1
         # A process that never opened a store exports no memory rows and never connects.

@@ -3,11 +3,14 @@ against a real Milvus Lite server that gets stopped, real PostgreSQL / SQLite, r
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import httpx
 import pytest
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 
-from api.app_factory import create_app
+from api.app_factory import create_app, inferred_readiness_checks
+from api.deps import MemoryStoreDep, SessionDep
 from services.memory.server import MilvusLiteServer, free_port
 from services.observability.readiness import (
     broker_check,
@@ -40,7 +43,10 @@ def test_readyz_follows_a_milvus_server_that_stops(tmp_path, sqlite_url) -> None
             assert up.status_code == 200, up.text
             body = up.json()
             assert body["status"] == "ready"
-            assert {c["name"]: c["ok"] for c in body["checks"]} == {"database": True, "milvus": True}
+            assert {c["name"]: c["ok"] for c in body["checks"]} == {
+                "database": True,
+                "milvus": True,
+            }
 
             server.stop()
             down = _readyz(base)
@@ -61,7 +67,9 @@ def test_readyz_database_up_and_unreachable(pg_url: str) -> None:
     dead_pg = f"postgresql+psycopg://postgres@127.0.0.1:{free_port()}/laqa"
     with serve(create_app("t-ready-db-up", [], readiness_checks=[database_check(pg_url)])) as base:
         assert _readyz(base).status_code == 200
-    with serve(create_app("t-ready-db-down", [], readiness_checks=[database_check(dead_pg)])) as base:
+    with serve(
+        create_app("t-ready-db-down", [], readiness_checks=[database_check(dead_pg)])
+    ) as base:
         resp = _readyz(base)
         assert resp.status_code == 503
         assert "database" in resp.json()["error"]["message"]
@@ -103,8 +111,10 @@ def test_failing_and_hanging_checks_are_bounded_and_named() -> None:
 
 def test_http_check_against_a_live_service() -> None:
     with serve(create_app("t-ready-http", [])) as base:
-        assert http_check("model", base + "/healthz")() [1] is True
-    assert http_check("model", f"http://127.0.0.1:{free_port()}/v1/models", timeout_s=1)()[1] is False
+        assert http_check("model", base + "/healthz")()[1] is True
+    assert (
+        http_check("model", f"http://127.0.0.1:{free_port()}/v1/models", timeout_s=1)()[1] is False
+    )
 
 
 def test_no_checks_means_ready_and_a_router_readyz_is_kept() -> None:
@@ -114,8 +124,36 @@ def test_no_checks_means_ready_and_a_router_readyz_is_kept() -> None:
     def own_readyz() -> dict[str, str]:
         return {"status": "mine"}
 
-    with serve(create_app("t-ready-own", [router], readiness_checks=[lambda: ("x", False, "")])) as base:
+    with serve(
+        create_app("t-ready-own", [router], readiness_checks=[lambda: ("x", False, "")])
+    ) as base:
         assert _readyz(base).json() == {"status": "mine"}
     with serve(create_app("t-ready-none", [])) as base:
         resp = _readyz(base)
         assert resp.status_code == 200 and resp.json() == {"status": "ready", "checks": []}
+
+
+def get_enqueue() -> object:
+    return None
+
+
+EnqueueDep = Annotated[object, Depends(get_enqueue)]
+
+
+def test_checks_are_inferred_from_route_dependencies() -> None:
+    """Services that declare nothing still check what their routes use."""
+    router = APIRouter(tags=["qa"])
+
+    @router.get("/uses")
+    def uses(session: SessionDep, store: MemoryStoreDep) -> dict[str, str]:
+        return {}
+
+    jobs = APIRouter(tags=["t"])
+
+    @jobs.post("/jobs")
+    def enqueue(q: EnqueueDep) -> dict[str, str]:
+        return {}
+
+    names = [c.__name__ for c in inferred_readiness_checks(create_app("t-infer", [router, jobs]))]
+    assert names == ["database", "milvus", "broker", "llm_backend"]
+    assert inferred_readiness_checks(create_app("t-infer-none", [])) == []

@@ -140,3 +140,31 @@ def test_redaction_helpers() -> None:
     assert redact_text("postgresql://laqa:hunter2@db:5432/laqa").endswith("@db:5432/laqa")
     assert redact_query("api_key=abc&q=fire+truck") == "api_key=[REDACTED]&q=fire+truck"
     assert redact_query("") == ""
+
+
+def test_unhandled_error_is_a_500_in_the_one_shape_with_the_request_id() -> None:
+    router = APIRouter(tags=["t"])
+
+    @router.get("/bug")
+    def bug() -> dict[str, str]:
+        raise ZeroDivisionError("a bug")
+
+    sink = io.StringIO()
+    configure_logging(stream=sink)
+    try:
+        with serve(create_app("t-bug", [router])) as base:
+            resp = httpx.get(base + "/bug", headers={REQUEST_ID_HEADER: "bug-1"}, timeout=10)
+    finally:
+        configure_logging(stream=sys.stderr)
+    assert resp.status_code == 500
+    assert resp.headers[REQUEST_ID_HEADER] == "bug-1"
+    assert resp.json()["error"] == {
+        "code": "internal_error",
+        "message": "internal server error",
+        "details": {"request_id": "bug-1"},
+    }
+    lines = [json.loads(line) for line in sink.getvalue().splitlines()]
+    err = [r for r in lines if r["logger"] == "laqa.errors"]
+    assert err and err[0]["request_id"] == "bug-1" and "ZeroDivisionError" in err[0]["exc_info"]
+    access = [r for r in lines if r["logger"] == "laqa.access"]
+    assert access[0]["status"] == 500 and access[0]["level"] == "error"

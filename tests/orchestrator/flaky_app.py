@@ -25,7 +25,7 @@ def flaky(key: str, response: Response) -> dict:
 @app.get("/calls/{key}")
 def get_calls(key: str) -> dict:
     seen = calls.get(key, [])
-    return {"n": len(seen), "gaps_s": [b - a for a, b in zip(seen, seen[1:])]}
+    return {"n": len(seen), "gaps_s": [b - a for a, b in zip(seen, seen[1:], strict=False)]}
 
 
 @app.get("/missing")

@@ -1,4 +1,4 @@
-"""Fleet-manager API validation: unknown rounds 404, bad budgets and channels 422, nothing stored."""
+"""Fleet-manager API validation: unknown rounds 404, bad budgets / channels 422, nothing stored."""
 
 from __future__ import annotations
 
@@ -14,14 +14,6 @@ GOOD = {
     "channel": {"gains": [[1e-9, 1e-12], [2e-12, 8e-10]]},
     "start": False,
 }
-
-
-@pytest.fixture
-def client(orch_app) -> httpx.Client:
-    return httpx.Client(transport=httpx.ASGITransport(app=orch_app), base_url="http://t")
-
-
-async def _noop() -> None: ...
 
 
 def _count(url: str) -> int:

@@ -124,9 +124,7 @@ def test_round_resumes_after_kill_9_at_every_step(live: tuple) -> None:
         n_memories = s.scalar(select(func.count()).select_from(Memory))
         n_pilots = s.scalar(select(func.count()).select_from(Pilot).where(Pilot.round_id == rid))
         mem_round = dict(
-            s.execute(
-                select(Memory.round_id, func.count()).group_by(Memory.round_id)
-            ).all()
+            s.execute(select(Memory.round_id, func.count()).group_by(Memory.round_id)).all()
         )
     assert [e.to_state for e in evs] == list(rounds.STATES)  # every step recorded once
     selected = [u for u in uavs if u.selected]

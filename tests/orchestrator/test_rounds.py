@@ -49,9 +49,11 @@ def test_a_stale_driver_cannot_record_a_step_twice(migrated: str) -> None:
     rid = _new(engine)
     with session_scope(engine) as s:
         rounds.transition(s, rid, from_state="created", to_state="pilots_received")
-    with pytest.raises(Conflict, match="is 'pilots_received', not 'created'"):
-        with session_scope(engine) as s:
-            rounds.transition(s, rid, from_state="created", to_state="pilots_received")
+    with (
+        pytest.raises(Conflict, match="is 'pilots_received', not 'created'"),
+        session_scope(engine) as s,
+    ):
+        rounds.transition(s, rid, from_state="created", to_state="pilots_received")
     with session_scope(engine) as s:
         n = s.scalar(select(func.count()).select_from(RoundEvent).where(RoundEvent.round_id == rid))
     assert n == 2  # created + pilots_received, the duplicate rolled back

@@ -4,28 +4,50 @@ from __future__ import annotations
 
 import threading
 import time
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
 from dataclasses import dataclass
-
-import uuid
+from pathlib import Path
 
 import pytest
 
 # (uav_id, round, time_s, pose, caption)
 SCENE = [
-    ("uav-01", 0, 10.0, [100.0, 200.0, 40.0, 0, 0, 0.1], "A red fire truck parked at an intersection."),
-    ("uav-01", 0, 11.0, [104.0, 203.0, 40.0, 0, 0, 0.1], "A fire engine next to a road, no people."),
+    (
+        "uav-01",
+        0,
+        10.0,
+        [100.0, 200.0, 40.0, 0, 0, 0.1],
+        "A red fire truck parked at an intersection.",
+    ),
+    (
+        "uav-01",
+        0,
+        11.0,
+        [104.0, 203.0, 40.0, 0, 0, 0.1],
+        "A fire engine next to a road, no people.",
+    ),
     ("uav-02", 0, 30.0, [101.0, 198.0, 42.0, 0, 0, 1.5], "Red fire truck beside a grey building."),
     # a lone caption error: the police car is in no neighbouring frame of uav-02
-    ("uav-02", 0, 31.0, [102.0, 199.0, 42.0, 0, 0, 1.5],
-     "A red fire truck and a police car beside a grey building."),
+    (
+        "uav-02",
+        0,
+        31.0,
+        [102.0, 199.0, 42.0, 0, 0, 1.5],
+        "A red fire truck and a police car beside a grey building.",
+    ),
     ("uav-02", 0, 50.0, [-300.0, 50.0, 35.0, 0, 0, 0.0], "A green car driving on a highway."),
     ("uav-03", 1, 70.0, [500.0, -80.0, 38.0, 0, 0, 0.0], "A blue sedan parked near a statue."),
     ("uav-03", 1, 75.0, [505.0, -82.0, 38.0, 0, 0, 0.0], "Two pedestrians walking past a statue."),
     ("uav-01", 1, 90.0, [70.5, 1.2, 30.0, 0, 0, 0.0], "An empty basketball court next to trees."),
-    ("uav-02", 2, 110.0, [0.0, 0.0, 50.0, 0, 0, 0.0], "Empty road with buildings, no vehicles or people."),
+    (
+        "uav-02",
+        2,
+        110.0,
+        [0.0, 0.0, 50.0, 0, 0, 0.0],
+        "Empty road with buildings, no vehicles or people.",
+    ),
     ("uav-02", 2, 111.0, [5.0, 0.0, 50.0, 0, 0, 0.0], "A yellow taxi waiting at a traffic light."),
     ("uav-02", 2, 111.5, [6.0, 0.0, 50.0, 0, 0, 0.0], "A taxi turning at the traffic light."),
 ]

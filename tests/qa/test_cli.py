@@ -13,7 +13,9 @@ from tests.qa.conftest import SCENE, make_settings, qa_app, serve
 def test_ask_url_json(tmp_path, milvus_server, memory, sqlite_url):
     settings = make_settings(tmp_path, milvus_server.uri, memory.prefix, sqlite_url)
     with serve(qa_app(settings)) as url:
-        res = CliRunner().invoke(app, ["ask", "Which drone filmed the statue?", "--json", "--url", url])
+        res = CliRunner().invoke(
+            app, ["ask", "Which drone filmed the statue?", "--json", "--url", url]
+        )
         assert res.exit_code == 0, res.output
         body = json.loads(res.stdout)
         assert body["type"] == "which" and body["uav_ids"] == ["uav-03"] and body["id"]
@@ -22,7 +24,9 @@ def test_ask_url_json(tmp_path, milvus_server, memory, sqlite_url):
 
 
 def test_ask_unreachable_url_exits_2():
-    res = CliRunner().invoke(app, ["ask", "Is there a car?", "--json", "--url", "http://127.0.0.1:9"])
+    res = CliRunner().invoke(
+        app, ["ask", "Is there a car?", "--json", "--url", "http://127.0.0.1:9"]
+    )
     assert res.exit_code == 2
     assert json.loads(res.stdout)["error"]["code"] == "backend_unavailable"
 

@@ -32,7 +32,11 @@ def _check_wiring(body: dict, known_ids: set[int]) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
 def test_openai_backend_over_real_http(
-    tmp_path, milvus_server, memory, sqlite_url, transformers_serve  # noqa: F811
+    tmp_path,
+    milvus_server,
+    memory,
+    sqlite_url,
+    transformers_serve,  # noqa: F811
 ):
     settings = make_settings(
         tmp_path, milvus_server.uri, memory.prefix, sqlite_url,

@@ -49,3 +49,27 @@ def test_unlisted_entities_become_free_text():
 def test_which_beats_where_and_take_me_beats_yes_no():
     assert question_family("Which drone saw where the fire was?") == "which"
     assert question_family("Can you take me to the statue?") == "where"
+
+
+def test_every_simulator_template_and_label_parses():
+    """The simulator's question templates × every object class: right family, right target."""
+    from services.qa.lexicon import default_lexicon
+    from services.qa.reader import _caption_grade
+    from services.simulator.classes import CLASSES
+    from services.simulator.questions import _TEMPLATES
+
+    lex = default_lexicon()
+    for qtype, templates in _TEMPLATES.items():
+        for tpl in templates:
+            for cls in CLASSES.values():
+                q = tpl.format(label=cls.label, plural=cls.plural)
+                parsed = parse_question(q)
+                assert parsed.family == qtype, q
+                assert _caption_grade(parsed, f"Overhead view: a {cls.label} below.", lex) == (
+                    "strong"
+                ), q
+                for other in CLASSES.values():
+                    if other.label != cls.label and other.colour and cls.colour:
+                        caption = f"Overhead view: a {other.label} below."
+                        if other.label.split()[-1] == cls.label.split()[-1]:
+                            assert _caption_grade(parsed, caption, lex) is None, (q, caption)

@@ -14,6 +14,8 @@ from typing import Any
 import httpx
 import pytest
 
+from services.db.models import Frame, Memory
+from services.db.session import make_engine, session_scope
 from services.memory.server import free_port
 
 pytestmark = pytest.mark.slow
@@ -37,7 +39,7 @@ def _up(data_dir: Path, port: int, milvus_port: int, *args: str) -> subprocess.P
 
 
 def _wait_ready(proc: subprocess.Popen[bytes], url: str, data_dir: Path) -> dict[str, Any]:
-    deadline = time.monotonic() + 240
+    deadline = time.monotonic() + 400
     while time.monotonic() < deadline:
         assert proc.poll() is None, f"laqa up exited with {proc.returncode}"
         state = data_dir / "stack.json"
@@ -71,7 +73,7 @@ def test_up_serves_ingestion_and_survives_restart(tmp_path: Path) -> None:
         state = _wait_ready(proc, url, data_dir)
         names = [c["name"] for c in state["children"]]
         assert names[0] == "milvus-lite" and any(n.startswith("api") for n in names)
-        with httpx.Client(base_url=url, timeout=60) as client:
+        with httpx.Client(base_url=url, timeout=180) as client:
             assert client.get("/docs").status_code == 200
             assert "/uavs/{uav_id}/frames" in client.get("/openapi.json").json()["paths"]
             assert client.post("/uavs", json={"id": "uav-07"}).status_code == 201
@@ -93,15 +95,42 @@ def test_up_serves_ingestion_and_survives_restart(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
 
+    # A frame a crashed run left pending (SQL row written, vector not): the restart finishes it.
+    engine = make_engine(f"sqlite:///{data_dir / 'laqa.db'}")
+    with session_scope(engine) as session:
+        pending = Frame(
+            uav_id="uav-07",
+            index=5,
+            time=20.0,
+            x=1,
+            y=2,
+            z=3,
+            roll=0,
+            pitch=0,
+            yaw=0,
+            caption="a green tractor ploughing the field",
+            caption_source="provided",
+            status="pending",
+            attempts=0,
+        )
+        session.add(pending)
+        session.flush()
+        session.add(Memory(frame_id=pending.id, round_id=0))
+        pending_id = pending.id
+    engine.dispose()
+
     # Restart (one service alone this time): the frame and its vector are still there.
     proc = _up(data_dir, port, milvus_port, "--service", "ingestion")
     try:
         state = _wait_ready(proc, url, data_dir)
         assert [c["name"] for c in state["children"]] == ["milvus-lite", "api (api.ingestion)"]
-        with httpx.Client(base_url=url, timeout=60) as client:
+        with httpx.Client(base_url=url, timeout=180) as client:
             assert client.get(f"/frames/{frame_id}").json()["caption"].startswith("a yellow")
             hits = client.get("/memories", params={"q": "school bus", "k": 3}).json()["hits"]
-            assert [h["id"] for h in hits] == [frame_id]
+            assert hits[0]["id"] == frame_id
+            assert client.get(f"/frames/{pending_id}").json()["status"] == "stored"
+            hits = client.get("/memories", params={"q": "tractor in a field", "k": 1}).json()
+            assert [h["id"] for h in hits["hits"]] == [pending_id]
         _stop(proc, state, signal.SIGTERM)
     finally:
         if proc.poll() is None:

@@ -1,0 +1,40 @@
+"""``laqa bench``: the paper's end-to-end tables and figures, measured in process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("bench")
+    def bench(
+        seeds: Annotated[
+            int | None, typer.Option(min=1, help="Seeds per table (default 20).")
+        ] = None,
+        quick: Annotated[
+            bool, typer.Option(help="2 seeds, short flights: minutes, not hours.")
+        ] = False,
+        out: Annotated[Path, typer.Option(help="Where tables and PNGs go.")] = Path(
+            "benchmarks/results"
+        ),
+        table: Annotated[
+            list[str] | None,
+            typer.Option(help="Subset: III, V, VI, 8, 10 (repeatable; default all)."),
+        ] = None,
+    ) -> None:
+        """Table III (Town04), Table V/VI (dynamic Town05), Fig. 8 (μ region, P_sum sweep) and
+        Fig. 10 (MRC vs IRC); Markdown + PNG in OUT."""
+        from rich.console import Console
+        from rich.markdown import Markdown
+
+        from services.benchmark.tables import Config, run
+
+        console = Console()
+        config = Config.make(seeds=seeds, quick=quick, tables=table)
+        with console.status("benchmark running…") as status:
+            result = run(out, config, say=lambda m: (console.log(m), status.update(m)))
+        console.print(Markdown(result["markdown"]))
+        console.print(f"written: {out / 'e2e_tables.md'}, " + ", ".join(result["files"].values()))

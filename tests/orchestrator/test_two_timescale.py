@@ -1,0 +1,131 @@
+"""Two time scales on a live round: channel updates re-allocate power with the set fixed (at-risk
+uploads reported), a new η prior re-selects. The allocation service runs for real (uvicorn)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+import uvicorn
+
+from services.db.session import make_engine, session_scope
+from services.memory.server import free_port
+from services.orchestrator import rounds
+from services.orchestrator.clients import make_clients
+
+H = 1e-9  # desired-link gain of every UAV; 3 Gbit in 600 s needs 0.04 W each at σ² = 1e-10
+BODY = {
+    "uavs": [{"id": f"uav-0{i}", "payload_bits": 3e9} for i in (1, 2, 3)],
+    "channel": {"gains": [[H, 0, 0], [0, H, 0], [0, 0, H]]},
+    "budgets": {"p_sum_w": 0.09, "p_max_w": 0.1, "pilot_time_s": 0.0},  # room for two
+    "solver": "exact",
+    "start": False,
+}
+
+
+@pytest.fixture
+def live(orch_app, monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[str, str]]:
+    """The orchestrator and allocation apps on real loopback HTTP in this process."""
+    from api.app_factory import create_app
+    from api.allocation import router as allocation_router
+    from api.orchestrator import router as rounds_router
+    from services.config import get_settings
+
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    monkeypatch.setenv("LAQA_ALLOCATION_URL", url)
+    get_settings.cache_clear()
+    app = create_app("test", [rounds_router, allocation_router])
+    server = uvicorn.Server(uvicorn.Config(app, port=port, log_level="warning", lifespan="off"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.05)
+    yield url, get_settings().database_url
+    server.should_exit = True
+    thread.join(timeout=10)
+
+
+def _to_uploads_requested(db_url: str, rid: int, qom: dict[str, float]) -> None:
+    """Play the exam's part (its QoM values are this test's input), then allocate for real."""
+    engine = make_engine(db_url)
+    with session_scope(engine) as s:
+        rounds.transition(s, rid, from_state="created", to_state="pilots_received")
+        for u in rounds.uavs_of(s, rid):
+            u.qom, u.score, u.eta = qom[u.uav_id], 10 * qom[u.uav_id], 1.0
+        rounds.transition(s, rid, from_state="pilots_received", to_state="exams_done")
+    from services.config import get_settings
+
+    clients = make_clients(get_settings())
+    with session_scope(engine) as s:
+        params = rounds.load(s, rid)[0].params
+    ctx = rounds.Context(engine, rid, clients, params)
+    for state in ("exams_done", "allocated"):
+        info = rounds.STEPS[state](ctx)
+        with session_scope(engine) as s:
+            rounds.transition(s, rid, from_state=state, to_state=rounds.NEXT[state], detail=info)
+
+
+def test_channel_update_reallocates_power_and_flags_uploads_at_risk(live) -> None:
+    url, db_url = live
+    with httpx.Client(base_url=url, timeout=30) as c:
+        rid = c.post("/rounds", json=BODY).json()["id"]
+        _to_uploads_requested(db_url, rid, {"uav-01": 0.9, "uav-02": 0.8, "uav-03": 0.1})
+        dec = c.get(f"/rounds/{rid}/decision").json()
+        assert dec["selected"] == ["uav-01", "uav-02"]
+        assert dec["upload"] == {"uav-01": True, "uav-02": True, "uav-03": False}
+        p_before = dec["power_w"]["uav-01"]
+        assert 0.03 < p_before < 0.05
+
+        # uav-01's link improves 4×: it needs a quarter of the power; uav-02 unchanged
+        better = {"gains": [[4 * H, 0, 0], [0, H, 0], [0, 0, H]]}
+        r = c.post(f"/rounds/{rid}/channel", json={"at_s": 100, "channel": better})
+        assert r.status_code == 200, r.text
+        out = r.json()
+        assert not out["reselected"] and out["at_risk"] == [] and out["feasible"]
+        assert out["power_w"]["uav-01"] == pytest.approx(p_before / 4, rel=0.05)
+        assert set(out["power_w"]) >= {"uav-01", "uav-02"}
+
+        # uav-02's link collapses 100×: it cannot finish within P_max by the deadline
+        worse = {"gains": [[4 * H, 0, 0], [0, H / 100, 0], [0, 0, H]]}
+        out = c.post(f"/rounds/{rid}/channel", json={"at_s": 300, "channel": worse}).json()
+        assert out["at_risk"] == ["uav-02"]
+        assert not out["feasible"]
+        got = c.get(f"/rounds/{rid}").json()
+        assert got["state"] == "uploads_requested"
+        assert got["selected"] == ["uav-01", "uav-02"]  # the set stays fixed
+        assert {u["uav_id"]: u["power_w"] for u in got["uavs"]}["uav-01"] == pytest.approx(
+            out["power_w"]["uav-01"]
+        )
+
+        bad = c.post(f"/rounds/{rid}/channel", json={"at_s": 10, "channel": {"gains": [[H]]}})
+        assert bad.status_code == 422 and "3×3" in bad.json()["error"]["message"]
+        late = c.post(f"/rounds/{rid}/channel", json={"at_s": 601, "channel": better})
+        assert late.status_code == 422 and "at_s" in late.json()["error"]["message"]
+
+
+def test_new_eta_prior_triggers_a_new_selection(live) -> None:
+    url, db_url = live
+    with httpx.Client(base_url=url, timeout=30) as c:
+        rid = c.post("/rounds", json=BODY).json()["id"]
+        _to_uploads_requested(db_url, rid, {"uav-01": 0.9, "uav-02": 0.8, "uav-03": 0.1})
+        assert c.get(f"/rounds/{rid}/decision").json()["decision_version"] == 1
+        prior = {"uav-01": 0.01, "uav-02": 0.01, "uav-03": 10.0}
+        r = c.post(f"/rounds/{rid}/channel", json={"eta_prior": prior})
+        assert r.status_code == 200 and r.json()["reselected"]
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # the background driver re-allocates
+            dec = c.get(f"/rounds/{rid}/decision")
+            if dec.status_code == 200 and dec.json()["decision_version"] == 2:
+                break
+            time.sleep(0.2)
+        dec = dec.json()
+        assert dec["decision_version"] == 2
+        assert "uav-03" in dec["selected"] and len(dec["selected"]) == 2
+        got = c.get(f"/rounds/{rid}").json()
+        assert got["state"] == "uploads_requested"  # an external fleet now uploads
+        assert [e["to_state"] for e in got["events"]].count("exams_done") == 2
