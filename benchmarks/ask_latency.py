@@ -67,14 +67,14 @@ QUESTIONS = (
 
 
 def synthetic_captions(rng: np.random.Generator, n: int) -> list[str]:
-    """Captions from a ~1000-phrase vocabulary; about a third describe an empty scene."""
+    """Captions from a ~960-phrase vocabulary; about a third describe an empty scene."""
     out = []
     for _ in range(n):
         if rng.random() < 0.3:
             out.append(str(rng.choice(SCENES)))
             continue
         colour, obj, place = rng.choice(COLOURS), rng.choice(OBJECTS), rng.choice(PLACES)
-        out.append(f"A {colour} {obj} {place}. {rng.choice(SCENES[:4])}")
+        out.append(f"A {colour} {obj} {place}.")
     return out
 
 
@@ -189,7 +189,9 @@ def main() -> None:
     embedder = Embedder()
     prefix = "asklat"
     with MilvusLiteServer(data_dir=tmp / "milvus", port=free_port()) as server:
-        store = MemoryStore(connect(uri=server.uri), dim=embedder.dim, prefix=prefix)
+        store = MemoryStore(
+            connect(uri=server.uri), dim=embedder.dim, prefix=prefix, timeout_s=300.0
+        )
         store.ensure_collections()
         insert_s = build_memory(store, embedder, args.frames, args.uavs, args.seed)
         console.print(f"inserted {args.frames} frames in {insert_s:.1f} s")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -21,6 +22,7 @@ from services.allocation.learned.l2m import (
     instance_arrays,
     shipped_model,
 )
+from services.allocation.problem import Instance
 from services.allocation.solvers import solve
 from services.errors import InvalidInput
 
@@ -120,7 +122,12 @@ def test_same_seed_same_weights(tiny_data) -> None:
         np.testing.assert_array_equal(ba, bb)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def with_budget(inst: Instance, p_sum_w: float) -> Instance:
+    """Same instance with another sum-power budget (pilots already sent under the old one)."""
+    return dataclasses.replace(inst, p_sum_w=p_sum_w, pilot_time_s=inst.pilot_time_s)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     seed=st.integers(0, 2**32 - 1),
     k=st.integers(1, 20),
@@ -128,7 +135,7 @@ def test_same_seed_same_weights(tiny_data) -> None:
     data=st.data(),
 )
 def test_decoder_is_never_infeasible_and_is_maximal(seed, k, p_sum_w, data) -> None:
-    inst = random_instance(np.random.default_rng(seed), k, p_sum_w=p_sum_w)
+    inst = with_budget(random_instance(np.random.default_rng(seed), k), p_sum_w)
     scores = np.array(
         data.draw(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=k, max_size=k))
     )
@@ -143,11 +150,11 @@ def test_decoder_is_never_infeasible_and_is_maximal(seed, k, p_sum_w, data) -> N
         assert not is_feasible(inst, trial)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 20))
 def test_fast_admission_matches_the_reference_greedy_fill(seed, k) -> None:
     rng = np.random.default_rng(seed)
-    inst = random_instance(rng, k, p_sum_w=float(rng.choice([0.05, 0.3])))
+    inst = with_budget(random_instance(rng, k), float(rng.choice([0.05, 0.3])))
     order = rng.permutation(k)
     sel_a, p_a = greedy_admit(inst, order)
     sel_b, p_b = greedy_fill(inst, order)

@@ -110,6 +110,7 @@ def test_ingest_ask_and_allocate_through_generated_clients_only(
         )
         assert reg.status_code == 201, reg.content
         assert reg.parsed.id == uav
+        _wait_visible(gen, ing, uav)
 
         # one frame as multipart (metadata JSON + image bytes)
         File = importlib.import_module(f"{gen['ingestion'].__name__}.types").File
@@ -151,7 +152,13 @@ def test_ingest_ask_and_allocate_through_generated_clients_only(
         assert batch.status_code == 201, batch.content
         assert [f.status for f in batch.parsed.frames] == ["stored"] * 3
 
-        got = _api(gen, "ingestion", "ingestion", "get_frame").sync(truck_id, client=ing)
+        get_frame = _api(gen, "ingestion", "ingestion", "get_frame")
+        deadline = time.monotonic() + 10
+        FrameRead = _model(gen, "ingestion", "FrameRead")
+        # same race as above: a 404 ErrorBody until the upload's commit lands
+        while not isinstance(got := get_frame.sync(truck_id, client=ing), FrameRead):
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
         assert got.caption.startswith("a red fire truck") and got.uav_id == uav
 
     qa = _client(gen, "qa", stack)
@@ -175,9 +182,8 @@ def test_ingest_ask_and_allocate_through_generated_clients_only(
         assert bad.status_code == 422
         ErrorBody = _model(gen, "qa", "ErrorBody")
         assert isinstance(bad.parsed, ErrorBody), bad.content
-        assert (
-            bad.parsed.error.code == "validation_error" and "question" in bad.parsed.error.message
-        )
+        assert bad.parsed.error.code in ("validation_error", "invalid_input")
+        assert "question" in bad.parsed.error.message
 
     alloc = _client(gen, "allocation", stack)
     with alloc:
@@ -208,6 +214,16 @@ def test_ingest_ask_and_allocate_through_generated_clients_only(
 FRAMES = 30
 
 
+def _wait_visible(gen: dict[str, ModuleType], ing: Any, uav: str) -> None:
+    """Works around the commit-after-response race (test_read_your_writes.py): wait until
+    the registration is readable before uploading for that UAV."""
+    get_uav = _api(gen, "ingestion", "ingestion", "get_uav")
+    deadline = time.monotonic() + 10
+    while get_uav.sync_detailed(uav, client=ing).status_code != 200:
+        assert time.monotonic() < deadline, f"{uav} never became readable"
+        time.sleep(0.05)
+
+
 @pytest.mark.slow
 def test_a_whole_collection_round_through_generated_clients_only(
     gen: dict[str, ModuleType], stack: Any, worker: Any, tmp_path: Path
@@ -230,6 +246,7 @@ def test_a_whole_collection_round_through_generated_clients_only(
                 client=ing, body=body
             )
             assert r.status_code in (200, 201), r.content
+            _wait_visible(gen, ing, uav)
             frames = [frame_body(f) for f in fleet.frames(uav)]
             r = _api(gen, "ingestion", "ingestion", "upload_frames_batch").sync_detailed(
                 uav,

@@ -89,3 +89,30 @@ def test_unknown_round_or_uav_is_not_found(world: World) -> None:
         gae.create_exam(s, data=ExamCreate(round_id=1, uav_ids=["uav-zz"]), settings=world.settings)
     with pytest.raises(NotFound, match="no stored pilot"), session_scope(world.engine) as s:
         gae.create_exam(s, data=ExamCreate(round_id=1, uav_ids=["uav-m"]), settings=world.settings)
+
+
+def test_total_budget_follows_the_prior(world: World) -> None:
+    """L = 5 split by a given η (0.8 / 0.2) and by a rescue belief map over the routes."""
+    exam_id = _create_total(world, eta_prior={"uav-a": 0.8, "uav-b": 0.2})
+    summary = _run(world, exam_id)
+    by = {u["uav_id"]: u for u in summary["uavs"]}
+    assert (by["uav-a"]["questions"], by["uav-b"]["questions"]) == (4, 1)
+    assert by["uav-a"]["eta"] == pytest.approx(0.8)
+    # buildings along uav-a's street (x in 0..400 m), open land around uav-b (x >= 5000 m)
+    belief = {
+        "kind": "rescue",
+        "extent_m": [-100.0, 6000.0, -500.0, 500.0],
+        "shape": [10, 61],
+        "buildings_xy_m": [[0.0, 0.0], [200.0, 0.0], [400.0, 0.0]],
+    }
+    summary = _run(world, _create_total(world, belief_map=belief))
+    by = {u["uav_id"]: u for u in summary["uavs"]}
+    assert by["uav-b"]["eta"] > by["uav-a"]["eta"]
+    assert by["uav-b"]["questions"] > by["uav-a"]["questions"]
+
+
+def _create_total(world: World, **kw) -> str:
+    data = ExamCreate(round_id=1, uav_ids=["uav-a", "uav-b"], total_questions=5, **kw)
+    with session_scope(world.engine) as s:
+        exam, _ = gae.create_exam(s, data=data, settings=world.settings)
+        return exam.id

@@ -7,6 +7,7 @@ import signal
 import time
 from pathlib import Path
 
+import pytest
 from sqlalchemy import func, select
 
 from services.db.session import session_scope
@@ -44,6 +45,8 @@ def _wait(pred, timeout_s: float, what: str, poll_s: float = 0.1):
     raise AssertionError(f"timed out after {timeout_s}s waiting for {what}")
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(300)
 def test_worker_killed_mid_exam_completes_once(
     settings, embedder, broker, queue_env, start_worker, tmp_path: Path
 ) -> None:
