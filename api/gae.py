@@ -82,6 +82,4 @@ def get_exam(exam_id: str, session: SessionDep) -> dict:
     return gae.exam_view(session, gae.get_exam(session, exam_id))
 
 
-
-
 app = create_app("LAQA GAE", [router], description="Generative adversarial exams (§III).")

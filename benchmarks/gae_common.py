@@ -8,6 +8,8 @@ by ``services.gae.service.run_exam`` with the deployed QA agent as examinee.
 from __future__ import annotations
 
 import os
+import signal
+import sys
 import tempfile
 import uuid
 from collections.abc import Iterable, Sequence
@@ -53,6 +55,8 @@ def start_stack(*, torch_threads: int = 1) -> Stack:
     from services.memory.store import MemoryStore
 
     torch.set_num_threads(torch_threads)
+    # a killed benchmark must still stop its Milvus server (``finally: stack.close()``)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     tmp = tempfile.TemporaryDirectory(prefix="laqa-bench-")
     root = Path(tmp.name)
     server = MilvusLiteServer(data_dir=root / "milvus", port=free_port())

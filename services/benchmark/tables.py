@@ -224,7 +224,11 @@ def _plot_methods(runs: list[list[MethodResult]], title: str, out: Path) -> Path
 def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
     """Run the selected tables; write ``e2e_tables.md``, ``e2e_results.json`` and PNGs."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    env = Env.start()
+    import shutil
+    import tempfile
+
+    work = Path(tempfile.mkdtemp(prefix="e2e-bench-work-"))  # Milvus data, SQLite files
+    env = Env.start(work)
     c = Collected()
     c.timings["load_avg_1min_start"] = os.getloadavg()[0]
     t_all = time.perf_counter()
@@ -270,6 +274,7 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
             c.timings["town05"] = time.perf_counter() - t0
     finally:
         env.stop()
+        shutil.rmtree(work, ignore_errors=True)
     c.timings["total"] = time.perf_counter() - t_all
     c.timings["load_avg_1min_end"] = os.getloadavg()[0]
     return write(out_dir, c, config)

@@ -133,12 +133,19 @@ def split_budget(total: int, eta: Mapping[str, float], *, minimum: int = 1) -> d
             details={"field": "total_questions"},
         )
     w = normalise(eta)
-    spare = total - minimum * k
-    raw = {u: spare * w[u] for u in w}
-    out = {u: minimum + int(np.floor(r)) for u, r in raw.items()}
+    raw = {u: total * w[u] for u in w}
+    out = {u: int(np.floor(r)) for u, r in raw.items()}
     left = total - sum(out.values())
     for u in sorted(w, key=lambda u: (-(raw[u] - np.floor(raw[u])), u))[:left]:
         out[u] += 1
+    # lift starved candidates to the minimum, taking from the largest shares
+    for u in sorted(w, key=lambda u: (raw[u], u)):
+        while out[u] < minimum:
+            donor = max(out, key=lambda v: (out[v] - raw[v], out[v], v))
+            if out[donor] <= minimum:
+                donor = max(out, key=lambda v: (out[v], v))
+            out[donor] -= 1
+            out[u] += 1
     return out
 
 

@@ -162,6 +162,14 @@ def configure_logging(
     return logger
 
 
+MAX_LOGGED_CHARS = 512
+
+
+def _clip(text: str, limit: int = MAX_LOGGED_CHARS) -> str:
+    """Bound what a client controls (path, query) so one request cannot write a huge line."""
+    return text if len(text) <= limit else f"{text[:limit]}…(+{len(text) - limit} chars)"
+
+
 def log_request(
     *,
     method: str,
@@ -181,7 +189,8 @@ def log_request(
     logger = logging.getLogger(ACCESS_LOGGER)
     if not logger.isEnabledFor(level):
         return
-    path = redact_text(path)
+    path = _clip(redact_text(path))
+    query = _clip(redact_query(query))
     # makeRecord + handle rather than logger.log: the caller's frame is always this function,
     # so the stack walk logging would do to find it is pure per-request cost.
     record = logger.makeRecord(
@@ -197,7 +206,7 @@ def log_request(
             "method": method,
             "path": path,
             "route": route,
-            "query": redact_query(query),
+            "query": query,
             "status": status,
             "latency_ms": round(latency_ms, 3),
             "request_id": request_id,

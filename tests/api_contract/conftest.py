@@ -182,3 +182,14 @@ def worker(stack: Stack, stack_env: dict[str, str]) -> Iterator[subprocess.Popen
             proc.kill()
             proc.wait(timeout=5)
         log.close()
+
+
+def register_uav(client: httpx.Client, uav_id: str, timeout_s: float = 10.0) -> None:
+    """``POST /uavs``, then wait until the UAV is readable: the 201 can arrive before the
+    commit (see ``test_read_your_writes.py``), and uploads for an unseen UAV are 404s."""
+    r = client.post("/uavs", json={"id": uav_id})
+    assert r.status_code in (200, 201), r.text
+    deadline = time.monotonic() + timeout_s
+    while client.get(f"/uavs/{uav_id}").status_code != 200:
+        assert time.monotonic() < deadline, f"{uav_id} never became readable"
+        time.sleep(0.05)

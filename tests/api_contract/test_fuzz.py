@@ -33,6 +33,7 @@ from schemathesis.checks import (
     status_code_conformance,
 )
 
+from tests.api_contract.conftest import register_uav
 from tests.api_contract.spec import operations, service_specs
 
 MAX_EXAMPLES = int(os.environ.get("LAQA_FUZZ_EXAMPLES", "10"))
@@ -120,7 +121,7 @@ def seeded(client: httpx.Client) -> dict[str, Any]:
     """Real rows for every kind of id, so read operations answer real bodies (not just 404s)
     whatever order the tests run in; ids that could not be made are simply absent."""
     ids: dict[str, Any] = {"uav_id": "uav-seed"}
-    assert client.post("/uavs", json={"id": "uav-seed"}).status_code in (200, 201)
+    register_uav(client, "uav-seed")
     frame = {"index": 0, "time": 1.0, "pose": [10, 20, 30, 0, 0, 0], "caption": "a red fire truck"}
     r = client.post("/uavs/uav-seed/frames/batch", json={"frames": [frame]})
     assert r.status_code in (200, 201), r.text

@@ -19,7 +19,7 @@ import pytest
 
 from services.blobs import FileBlobStore, sha256_hex
 from services.errors import NotFound
-from tests.api_contract.conftest import serve
+from tests.api_contract.conftest import register_uav, serve
 from tests.ingestion.conftest import png_bytes
 
 HOSTILE_NAMES = [
@@ -73,7 +73,7 @@ def test_uploaded_file_name_never_becomes_a_path(
     client: httpx.Client, stack: Any, filename: str
 ) -> None:
     uav = "uav-h-" + uuid.uuid4().hex[:6]
-    assert client.post("/uavs", json={"id": uav}).status_code == 201
+    register_uav(client, uav)
     image = png_bytes(seed=len(filename), size=8)
     meta = {"index": 1, "time": 1.0, "pose": [1, 2, 30, 0, 0, 0], "caption": "a red car"}
     blob_root = Path(stack.settings.blob_root).resolve()

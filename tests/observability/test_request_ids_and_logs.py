@@ -142,6 +142,27 @@ def test_redaction_helpers() -> None:
     assert redact_query("") == ""
 
 
+def test_client_controlled_fields_are_bounded_in_access_lines() -> None:
+    from services.observability.logging import log_request
+
+    sink = io.StringIO()
+    configure_logging(stream=sink)
+    try:
+        log_request(
+            method="GET",
+            path="/x/" + "a" * 5000,
+            status=404,
+            latency_ms=1.0,
+            request_id="r",
+            query="q=" + "b" * 5000,
+        )
+    finally:
+        configure_logging(stream=sys.stderr)
+    line = json.loads(sink.getvalue().splitlines()[-1])
+    assert len(line["path"]) < 600 and line["path"].endswith("chars)")
+    assert len(line["query"]) < 600
+
+
 def test_unhandled_error_is_a_500_in_the_one_shape_with_the_request_id() -> None:
     router = APIRouter(tags=["t"])
 
