@@ -57,6 +57,8 @@ KNOWN: dict[tuple[str, str], str] = {
     ("GET", "/uavs/{uav_id}"): _NAIVE_TIME,
     ("GET", "/uavs/{uav_id}/frames"): _NAIVE_TIME,
     ("GET", "/frames/{frame_id}"): _NAIVE_TIME,
+    ("GET", "/jobs/{job_id}"): _NAIVE_TIME,
+    ("POST", "/jobs/{job_id}/cancel"): _NAIVE_TIME,
     ("GET", "/memories"): (
         "500: a uav_id with a control character (e.g. '\\x10') is quoted by "
         "services/memory/schemas.py quote() as JSON '\\u0010', which Milvus rejects "
@@ -119,7 +121,7 @@ def _strategy(operation: Any) -> st.SearchStrategy[Any]:
 @pytest.fixture(scope="module")
 def seeded(client: httpx.Client) -> dict[str, Any]:
     """Real rows for every kind of id, so read operations answer real bodies (not just 404s)
-    whatever order the tests run in; ids that could not be made are simply absent."""
+    whatever order the tests run in (each read operation gets one explicit case on them)."""
     ids: dict[str, Any] = {"uav_id": "uav-seed"}
     register_uav(client, "uav-seed")
     frame = {"index": 0, "time": 1.0, "pose": [10, 20, 30, 0, 0, 0], "caption": "a red fire truck"}
@@ -127,23 +129,27 @@ def seeded(client: httpx.Client) -> dict[str, Any]:
     assert r.status_code in (200, 201), r.text
     ids["frame_id"] = r.json()["frames"][0]["id"]
     r = client.post("/ask", json={"question": "Is there a fire truck?"})
-    if r.status_code == 200:
-        ids["ask_id"] = r.json()["id"]
+    assert r.status_code == 200, r.text
+    ids["ask_id"] = r.json()["id"]
     eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
     cf = {"name": "site-a", "rotation": eye, "translation": [0.0, 0.0, 0.0]}
-    if client.post("/coordinate-frames", json=cf).status_code in (200, 201):
-        ids["name"] = "site-a"
+    r = client.post("/coordinate-frames", json=cf)
+    assert r.status_code in (200, 201), r.text
+    ids["name"] = "site-a"
     body = {
         "uavs": [{"id": "uav-seed", "payload_bits": 1e9}],
         "channel": {"gains": [[1e-9]]},
         "start": False,
     }
     r = client.post("/rounds", json=body)
-    if r.status_code == 202:
-        ids["round_id"] = r.json()["id"]
-        r = client.post("/exams", json={"round_id": ids["round_id"], "uav_ids": ["uav-seed"]})
-        if r.status_code == 202:
-            ids["exam_id"], ids["job_id"] = r.json()["exam_id"], r.json()["job_id"]
+    assert r.status_code == 202, r.text
+    ids["round_id"] = r.json()["id"]
+    pilot = {"index": 1, "time": 2.0, "pose": [10, 20, 30, 0, 0, 0], "caption": "a red fire truck"}
+    r = client.post("/uavs/uav-seed/pilots", json={"round_id": ids["round_id"], "frames": [pilot]})
+    assert r.status_code in (200, 201), r.text
+    r = client.post("/exams", json={"round_id": ids["round_id"], "uav_ids": ["uav-seed"]})
+    assert r.status_code == 202, r.text
+    ids["exam_id"], ids["job_id"] = r.json()["exam_id"], r.json()["job_id"]
     return ids
 
 
