@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import tempfile
 import time
 from pathlib import Path
@@ -63,6 +64,10 @@ def register(app: typer.Typer) -> None:
 
         from services.demo.pipeline import run_demo
 
+        def _stop_on_term(signum: int, frame: object) -> None:
+            raise KeyboardInterrupt  # so the stack's processes are stopped on SIGTERM too
+
+        signal.signal(signal.SIGTERM, _stop_on_term)
         console = Console()
         root = data_dir or Path(tempfile.mkdtemp(prefix="laqa-demo-"))
         console.print(f"[bold]data dir:[/bold] {root}")

@@ -130,6 +130,8 @@ def extractive_exam(
 ) -> list[ExamQuestion]:
     """L_k questions: each fact gets a seeded question type, facts then reused with the next type.
 
+    Background facts (scenery) only yield a presence question.
+
     Fewer than ``n_questions`` come back only when the pilots state no fact at all (or fewer
     distinct (fact, type) pairs than asked).
     """
@@ -144,6 +146,12 @@ def extractive_exam(
             if len(out) == n_questions:
                 return out
             qtype = qtypes[(int(offsets[i]) + rep) % len(qtypes)]
+            if fact.background:
+                # scenery (a road, a tree) has no single position, time or observer: only its
+                # presence is a grounded fact
+                if rep > 0:
+                    continue
+                qtype = "yes_no"
             out.append(question_for(fact, qtype, position=len(out)))
     return out
 

@@ -59,11 +59,6 @@ KNOWN: dict[tuple[str, str], str] = {
     ("GET", "/frames/{frame_id}"): _NAIVE_TIME,
     ("GET", "/jobs/{job_id}"): _NAIVE_TIME,
     ("POST", "/jobs/{job_id}/cancel"): _NAIVE_TIME,
-    ("GET", "/memories"): (
-        "500: a uav_id with a control character (e.g. '\\x10') is quoted by "
-        "services/memory/schemas.py quote() as JSON '\\u0010', which Milvus rejects "
-        "('unknown escape sequence \\u'); MilvusException surfaces as internal_error"
-    ),
 }
 
 
@@ -103,11 +98,21 @@ def _bounded(case: Any) -> Any:
     return case
 
 
-def _json_encodable(case: Any) -> bool:
-    """Raw byte/str bodies under a JSON content type are covered (precisely, with their own
-    finding) by ``test_undecodable_bodies_are_clean_422s``; keeping them out here lets the
-    fuzzer reach each operation's other answers."""
-    return not isinstance(case.body, (bytes, bytearray, str))
+def _not_pinned(case: Any) -> bool:
+    """Keep out the input classes whose defect is already pinned by an exact strict-xfail test
+    below (raw non-JSON bodies, FOUND_5XX), so the fuzzer spends its examples on the rest and a
+    known defect cannot turn this file red by chance. Drop a clause once its defect is fixed."""
+    if isinstance(case.body, (bytes, bytearray, str)):  # test_undecodable_bodies_are_clean_422s
+        return False
+    query = case.query or {}
+    uav = query.get("uav_id")
+    if case.path == "/memories" and isinstance(uav, str) and any(ord(c) < 32 for c in uav):
+        return False  # memories-control-char-uav
+    body = case.body if isinstance(case.body, dict) else {}
+    channel = body.get("channel")
+    if case.path == "/allocate" and isinstance(channel, dict) and channel.get("gains") == []:
+        return bool(not body.get("uavs"))  # allocate-empty-gains
+    return True
 
 
 def _strategy(operation: Any) -> st.SearchStrategy[Any]:
@@ -115,7 +120,7 @@ def _strategy(operation: Any) -> st.SearchStrategy[Any]:
     # an operation without inputs has no negative cases
     with contextlib.suppress(Exception):
         strategies.append(operation.as_strategy(GenerationMode.NEGATIVE))
-    return st.one_of(strategies).filter(_json_encodable).map(_bounded)
+    return st.one_of(strategies).filter(_not_pinned).map(_bounded)
 
 
 @pytest.fixture(scope="module")
