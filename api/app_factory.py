@@ -21,7 +21,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.routing import APIRoute
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from api.errors import error_responses, install_error_handlers
+from api.errors import ErrorBody, error_responses, install_error_handlers
 from services.config import get_settings
 from services.errors import BackendUnavailable
 from services.observability import metrics as obs_metrics
@@ -231,6 +231,45 @@ def _install_collectors() -> None:
     )
 
 
+def _error_body_openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
+    """``app.openapi`` that documents every 422 with the one error shape (``ErrorBody``).
+
+    FastAPI documents the validation error of any route with inputs as its own
+    ``HTTPValidationError``, but LAQA's handler answers ``ErrorBody``; generated clients must see
+    the body they will really get.
+    """
+    original = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        spec = original()
+        schemas = spec.setdefault("components", {}).setdefault("schemas", {})
+        if "ErrorBody" not in schemas:
+            schemas["ErrorBody"] = ErrorBody.model_json_schema(
+                ref_template="#/components/schemas/{model}"
+            )
+            schemas.update(schemas["ErrorBody"].pop("$defs", {}))
+        ref = {"$ref": "#/components/schemas/ErrorBody"}
+        for item in spec.get("paths", {}).values():
+            for op in item.values():
+                resp = op.get("responses", {}).get("422") if isinstance(op, dict) else None
+                if resp is None:
+                    continue
+                content = resp.setdefault("content", {}).setdefault("application/json", {})
+                if content.get("schema", {}).get("$ref", "").endswith("/HTTPValidationError"):
+                    content["schema"] = ref
+                    resp["description"] = "Validation Error"
+        # FastAPI's own validation schemas are now unused (ValidationError only by the other).
+        if "/HTTPValidationError" not in json.dumps(spec["paths"]):
+            schemas.pop("HTTPValidationError", None)
+            schemas.pop("ValidationError", None)
+        app.openapi_schema = spec
+        return spec
+
+    return openapi
+
+
 def create_app(
     title: str,
     routers: Sequence[APIRouter],
@@ -299,6 +338,8 @@ def create_app(
             return {"status": "ready", "checks": results}
 
         app.include_router(ready)
+
+    app.openapi = _error_body_openapi(app)  # type: ignore[method-assign]
 
     if metrics:
         _install_collectors()

@@ -37,7 +37,9 @@ def get_session(settings: SettingsDep) -> Iterator[Session]:
         session.close()
 
 
-SessionDep = Annotated[Session, Depends(get_session)]
+# scope="function": the session commits when the handler returns, before the response is sent,
+# so a client that sees 201 can read its row back at once (read-your-writes).
+SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
 def get_embedder(settings: SettingsDep) -> Embedder:

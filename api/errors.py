@@ -13,6 +13,9 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.errors import AppError
 
+# The detail FastAPI gives an undecodable request body (fastapi.routing, 400).
+BODY_PARSE_ERROR = "There was an error parsing the body"
+
 
 class ErrorDetail(BaseModel):
     code: str = Field(examples=["not_found"])
@@ -77,6 +80,13 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400 and exc.detail == BODY_PARSE_ERROR:
+            # FastAPI's answer to a body that is not UTF-8: as much a validation error as bad
+            # JSON is, so the same 422 every route documents.
+            return JSONResponse(
+                _body("validation_error", "body: could not be decoded as UTF-8 JSON"),
+                status_code=422,
+            )
         code = {404: "not_found", 405: "method_not_allowed", 413: "payload_too_large"}.get(
             exc.status_code, "http_error"
         )

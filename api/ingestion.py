@@ -86,7 +86,7 @@ def _results(outcomes: list[service.FrameOutcome]) -> FrameBatchResult:
     response_model=UavRead,
     status_code=201,
     summary="Register a UAV (idempotent: 200 when it already exists)",
-    responses=error_responses(422),
+    responses={200: {"model": UavRead, "description": "Already registered"}} | error_responses(422),
 )
 def register_uav(body: UavCreate, session: SessionDep, response: Response) -> UavRead:
     uav, created = service.upsert_uav(session, data=body)
@@ -110,7 +110,8 @@ def get_uav(uav_id: str, session: SessionDep) -> UavRead:
     response_model=FrameRead,
     status_code=201,
     summary="Upload one frame (multipart: JSON `metadata` + optional `image`) to the global memory",
-    responses=error_responses(404, 409, 413, 415, 422, 503),
+    responses={200: {"model": FrameRead, "description": "Already stored (idempotent replay)"}}
+    | error_responses(404, 409, 413, 415, 422, 503),
 )
 async def upload_frame(
     uav_id: str,

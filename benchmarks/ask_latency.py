@@ -66,16 +66,21 @@ QUESTIONS = (
 )  # fmt: skip
 
 
-def synthetic_captions(rng: np.random.Generator, n: int) -> list[str]:
-    """Captions from a ~960-phrase vocabulary; about a third describe an empty scene."""
-    out = []
-    for _ in range(n):
+def synthetic_captions(rng: np.random.Generator, n: int, run: int = 8) -> list[str]:
+    """Captions from a ~960-phrase vocabulary; about a third describe an empty scene.
+
+    A caption holds for ``run`` consecutive frames, as an object stays in a camera's view for a
+    while (and the agent's corroboration step expects it).
+    """
+    out: list[str] = []
+    while len(out) < n:
         if rng.random() < 0.3:
-            out.append(str(rng.choice(SCENES)))
-            continue
-        colour, obj, place = rng.choice(COLOURS), rng.choice(OBJECTS), rng.choice(PLACES)
-        out.append(f"A {colour} {obj} {place}.")
-    return out
+            caption = str(rng.choice(SCENES))
+        else:
+            colour, obj, place = rng.choice(COLOURS), rng.choice(OBJECTS), rng.choice(PLACES)
+            caption = f"A {colour} {obj} {place}."
+        out.extend([caption] * run)
+    return out[:n]
 
 
 def build_memory(store: MemoryStore, embedder: Embedder, n: int, n_uavs: int, seed: int) -> float:
@@ -182,6 +187,7 @@ def main() -> None:
     ap.add_argument("--concurrency", type=int, default=4)
     ap.add_argument("--duration-s", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--warmup", type=int, default=28, help="warm-up requests (not measured)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -218,8 +224,8 @@ def main() -> None:
         try:
             lat, server_ms, rounds, errors = [], [], [], 0
             with httpx.Client(base_url=url, timeout=300) as http:
-                for q in QUESTIONS * 2:  # warm-up (the first request loads the embedder)
-                    http.post("/ask", json={"question": q})
+                for i in range(args.warmup):  # the first request loads the embedder
+                    http.post("/ask", json={"question": QUESTIONS[i % len(QUESTIONS)]})
                 with Progress(console=console, transient=True) as progress:
                     task = progress.add_task("sequential /ask", total=args.requests)
                     for i in range(args.requests):

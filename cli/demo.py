@@ -99,6 +99,9 @@ def register(app: typer.Typer) -> None:
                 root, seed=seed, uavs=uavs, frames=frames, preset=preset, solver=solver, hook=hook
             )
         console.print(_table(result))
+        failed = {m.name: m.ask_errors for m in result.methods if m.ask_errors}
+        if failed:
+            console.print(f"[yellow]/ask calls that failed (scored wrong): {failed}[/yellow]")
         console.print(f"decision map: {result.map_png}")
         console.print(f"ground truth: {root / 'scenario' / 'objects.json'}")
         console.print(f'query the memory: laqa ask --data-dir {root} "Is there a fire truck?"')

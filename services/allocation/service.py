@@ -72,6 +72,11 @@ def build_instance(req: AllocateRequest, settings: Settings | None = None) -> In
         h = np.array([np.asarray(v.real) + 1j * np.asarray(v.imag) for v in ch.vectors])
         gains = effective_gains(h, ch.receiver, req.noise_power_w) if k else np.zeros((0, 0))
     else:
+        if len(ch.gains) != k or any(len(row) != k for row in ch.gains):
+            raise InvalidInput(
+                f"channel.gains: must be a {k}×{k} matrix (one row and column per UAV)",
+                details={"field": "channel.gains"},
+            )
         gains = np.array(ch.gains, dtype=np.float64).reshape(len(ch.gains), -1) if k else None
         if gains is None:
             gains = np.zeros((0, 0))

@@ -56,6 +56,7 @@ class MethodResult:
     qa_accuracy: float | None = None
     per_type: dict[str, float] = field(default_factory=dict)
     answered: int = 0
+    ask_errors: int = 0
     solve_time_s: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:

@@ -374,19 +374,26 @@ def _ask_all(
     """QA accuracy of every method; methods with the same memory share their answers."""
     from services.demo.evaluation import qa_accuracy
 
-    cache: dict[tuple[str, ...], tuple[float, dict[str, float]]] = {}
+    cache: dict[tuple[str, ...], tuple[float, dict[str, float], int]] = {}
     for m in methods:
         uav_set = tuple(sorted(set(m0) | set(m.selected)))
         if uav_set not in cache:
-            if not uav_set:
-                acc, per_type, _ = qa_accuracy(questions, lambda q: {})
-            else:
-                acc, per_type, _ = qa_accuracy(
-                    questions,
-                    lambda q, u=uav_set: qa.ask({"question": q["question"], "uav_ids": list(u)}),
-                )
-            cache[uav_set] = (acc, per_type)
-        m.qa_accuracy, m.per_type = cache[uav_set]
+            errors = [0]
+
+            def answer(
+                q: dict[str, Any], u: tuple[str, ...] = uav_set, errors: list[int] = errors
+            ) -> dict[str, Any]:
+                if not u:
+                    return {}
+                try:
+                    return qa.ask({"question": q["question"], "uav_ids": list(u)})
+                except BackendUnavailable:  # counted as a wrong answer, and reported
+                    errors[0] += 1
+                    return {}
+
+            acc, per_type, _ = qa_accuracy(questions, answer)
+            cache[uav_set] = (acc, per_type, errors[0])
+        m.qa_accuracy, m.per_type, m.ask_errors = cache[uav_set]
         st.info("QA (/ask)", method=m.name, accuracy=m.qa_accuracy)
 
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
-from datetime import datetime
 from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from services.timeutil import UtcDatetime
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 UavId = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:-]*$")]
@@ -50,7 +51,7 @@ class UavRead(BaseModel):
     id: str
     platform: str
     camera_profile: dict[str, Any]
-    created_at: datetime | None = None
+    created_at: UtcDatetime | None = None
 
 
 class FrameMeta(BaseModel):
@@ -128,7 +129,7 @@ class FrameRead(BaseModel):
         description="Round since which the frame is in the global memory (None: not in it)."
     )
     pilot_rounds: list[int] = Field(default_factory=list)
-    created_at: datetime | None = None
+    created_at: UtcDatetime | None = None
 
 
 class FrameResult(BaseModel):

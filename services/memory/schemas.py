@@ -152,7 +152,11 @@ def quote(value: str) -> str:
     backslashes and control characters is a subset of those. Non-ASCII stays literal because
     Milvus rejects ``\\u`` escapes.
     """
-    return json.dumps(str(value), ensure_ascii=False)
+    text = str(value)
+    if any(ord(c) < 32 or ord(c) == 127 for c in text):
+        # JSON would write them as \u escapes, which Milvus rejects: refuse instead of a 500.
+        raise InvalidInput(f"control characters are not allowed in filter values: {text!r}")
+    return json.dumps(text, ensure_ascii=False)
 
 
 @dataclass(frozen=True)

@@ -233,5 +233,8 @@ def make_clients(settings: Settings | None = None, *, api_key: str | None = None
         ingestion=IngestionClient("ingestion", s.ingestion_url, **common),
         gae=GaeClient("gae", s.gae_url, **common),
         allocation=AllocationClient("allocation", s.allocation_url, **common),
-        qa=QaClient("qa", s.qa_url, **common),
+        # /ask has its own per-question timeout; wait for it rather than cut it short
+        qa=QaClient(
+            "qa", s.qa_url, **{**common, "timeout_s": max(s.http_timeout_s, s.qa_timeout_s + 60)}
+        ),
     )

@@ -29,7 +29,8 @@ from services.qa.reader import Evidence, ReaderAnswer, mentioning, read
 Backend = Literal["extractive", "openai", "transformers"]
 POSITION_ROUND_RADIUS_M = 60.0
 CORROBORATION_WINDOW_S = 2.0
-MAX_CORROBORATION_CALLS = 6
+MAX_CORROBORATION_CALLS = 3
+NEIGHBOUR_K = 32  # a window rarely holds more: one count + one query, no scan
 MAX_EVIDENCE = 50
 
 
@@ -328,9 +329,9 @@ def _corroborate(
                 trace,
                 0,
                 "search_time",
-                {"t0": ev.time - w, "t1": ev.time + w, "k": 3, "uav_ids": [uav]},
+                {"t0": ev.time - w, "t1": ev.time + w, "k": NEIGHBOUR_K, "uav_ids": [uav]},
                 lambda ev=ev, flt=flt: retriever.search_time(
-                    ev.time - w, ev.time + w, k=3, filters=flt
+                    ev.time - w, ev.time + w, k=NEIGHBOUR_K, filters=flt
                 ),
             )
             trace[-1]["step"] = "corroborate"

@@ -52,11 +52,6 @@ _NAIVE_TIME = (
     "RFC 3339 date-time as the spec's format: date-time promises (SQLite returns naive datetimes)"
 )
 KNOWN: dict[tuple[str, str], str] = {
-    ("POST", "/uavs"): _NAIVE_TIME,
-    ("GET", "/uavs"): _NAIVE_TIME,
-    ("GET", "/uavs/{uav_id}"): _NAIVE_TIME,
-    ("GET", "/uavs/{uav_id}/frames"): _NAIVE_TIME,
-    ("GET", "/frames/{frame_id}"): _NAIVE_TIME,
     ("GET", "/jobs/{job_id}"): _NAIVE_TIME,
     ("POST", "/jobs/{job_id}/cancel"): _NAIVE_TIME,
 }
@@ -99,20 +94,9 @@ def _bounded(case: Any) -> Any:
 
 
 def _not_pinned(case: Any) -> bool:
-    """Keep out the input classes whose defect is already pinned by an exact strict-xfail test
-    below (raw non-JSON bodies, FOUND_5XX), so the fuzzer spends its examples on the rest and a
-    known defect cannot turn this file red by chance. Drop a clause once its defect is fixed."""
-    if isinstance(case.body, (bytes, bytearray, str)):  # test_undecodable_bodies_are_clean_422s
-        return False
-    query = case.query or {}
-    uav = query.get("uav_id")
-    if case.path == "/memories" and isinstance(uav, str) and any(ord(c) < 32 for c in uav):
-        return False  # memories-control-char-uav
-    body = case.body if isinstance(case.body, dict) else {}
-    channel = body.get("channel")
-    if case.path == "/allocate" and isinstance(channel, dict) and channel.get("gains") == []:
-        return bool(not body.get("uavs"))  # allocate-empty-gains
-    return True
+    """Keep out raw non-JSON bodies: exact tests below cover them, so the fuzzer spends its
+    examples on the schema's inputs."""
+    return not isinstance(case.body, (bytes, bytearray, str))
 
 
 def _strategy(operation: Any) -> st.SearchStrategy[Any]:
@@ -227,12 +211,6 @@ def test_malformed_json_bodies_are_clean_422s(stack: Any, raw: bytes) -> None:
         assert set(r.json()["error"]) == {"code", "message", "details"}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a JSON body that is not UTF-8 gets FastAPI's 400 'There was an error parsing the "
-    "body', a status no route documents (fix in shared code: api/errors.py could answer 422 "
-    "validation_error, or error_responses could document 400)",
-)
 @pytest.mark.parametrize("raw", [b'{"id": "\xc3\x28"}', b"\x80{}"])
 def test_undecodable_bodies_are_clean_422s(stack: Any, raw: bytes) -> None:
     for service, path in MALFORMED_TARGETS:
@@ -241,7 +219,7 @@ def test_undecodable_bodies_are_clean_422s(stack: Any, raw: bytes) -> None:
 
 
 # Exact inputs of the 5xx the fuzzer found, pinned so they stay caught whatever the fuzzer's
-# seed reaches next time. Each flips loudly (strict) once its owner fixes it.
+# seed reaches next time (all fixed now: they must stay clean 4xx).
 FOUND_5XX = [
     pytest.param(
         "allocation",
@@ -261,11 +239,6 @@ FOUND_5XX = [
         },
         None,
         id="allocate-empty-gains",
-        marks=pytest.mark.xfail(
-            strict=True,
-            reason="services/allocation/service.py:75 build_instance reshapes gains [] for K=2: "
-            "ValueError 'cannot reshape array of size 0 into shape (0,newaxis)' -> 500",
-        ),
     ),
     pytest.param(
         "ingestion",
@@ -274,11 +247,6 @@ FOUND_5XX = [
         None,
         {"uav_id": "uav\x10x", "k": 3},
         id="memories-control-char-uav",
-        marks=pytest.mark.xfail(
-            strict=True,
-            reason="services/memory/schemas.py quote(): json.dumps escapes '\\x10' as '\\u0010',"
-            " Milvus rejects the \\u escape -> MilvusException -> 500 internal_error",
-        ),
     ),
 ]
 

@@ -33,26 +33,9 @@ SPECS = service_specs()
 MAIN_OPS = [(m, p) for m, p, _ in operations(main_spec())]
 PROBES = {("GET", "/healthz"), ("GET", "/readyz")}
 
-# Found by this file (see the report of issue 6/7): FastAPI documents its own
-# ``HTTPValidationError`` for the 422 of every route that did not pass ``error_responses(422)``,
-# but ``api/errors.py`` answers every 422 with ``ErrorBody``. Fix in shared code: make
-# ``create_app`` (or ``error_responses``) document 422 as ``ErrorBody`` for every route.
-DEFAULT_422 = {
-    ("GET", "/uavs/{uav_id}"),
-    ("GET", "/uavs/{uav_id}/frames"),
-    ("POST", "/frames/retry-pending"),
-    ("GET", "/frames/{frame_id}"),
-    ("GET", "/frames/{frame_id}/image"),
-    ("GET", "/ask/{ask_id}"),
-    ("GET", "/coordinate-frames/{name}"),
-    ("GET", "/jobs/{job_id}"),
-    ("POST", "/jobs/{job_id}/cancel"),
-    ("GET", "/exams/{exam_id}"),
-    ("GET", "/rounds/{round_id}"),
-    ("GET", "/rounds/{round_id}/decision"),
-    ("POST", "/rounds/{round_id}/close"),
-    ("POST", "/rounds/{round_id}/resume"),
-}
+# create_app documents every 422 with ``ErrorBody`` (FastAPI would say ``HTTPValidationError``);
+# no route is a known exception any more.
+DEFAULT_422: set[tuple[str, str]] = set()
 # Request bodies without an example (model-level ``examples`` or one on every property).
 NO_EXAMPLE = {
     ("POST", "/uavs/{uav_id}/frames"),

@@ -34,11 +34,6 @@ def slow_commits(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     yield
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="api/deps.py get_session commits after the response is sent (yield-dependency exit "
-    "runs after the response in FastAPI >= 0.118): 201 before the row is committed",
-)
 def test_a_registered_uav_is_readable_as_soon_as_its_201_arrives(
     stack: Any, slow_commits: None
 ) -> None:
