@@ -29,8 +29,8 @@ BODY = {
 @pytest.fixture
 def live(orch_app, monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[str, str]]:
     """The orchestrator and allocation apps on real loopback HTTP in this process."""
-    from api.app_factory import create_app
     from api.allocation import router as allocation_router
+    from api.app_factory import create_app
     from api.orchestrator import router as rounds_router
     from services.config import get_settings
 
