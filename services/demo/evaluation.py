@@ -84,9 +84,16 @@ def method_result(
 ) -> MethodResult:
     """Summarise an allocation response the same way for every method.
 
-    Sum rate counts only the selected UAVs' rates, as the paper's tables do (Remember: 0).
+    A method's memory is what it actually delivers: a selected UAV whose rate does not
+    complete its upload by the deadline (``delivered`` in the response; FairCen equalises
+    rates and may complete none) is not counted. Sum rate counts the selected UAVs' rates, as
+    the paper's tables do (Remember: 0).
     """
-    selected = [i for i in ids if i in set(decision.get("selected") or [])]
+    chosen = set(decision.get("selected") or [])
+    done = decision.get("delivered")
+    if done is not None:
+        chosen &= set(done)
+    selected = [i for i in ids if i in chosen]
     rates = per_id(decision, "rate_bps", ids)
     return MethodResult(
         name=name,
