@@ -6,7 +6,6 @@ filters and read hits without a Milvus client at hand.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
@@ -145,18 +144,27 @@ def _round_no(value: Any, name: str) -> int:
     return int(value)
 
 
+_SHORT_ESCAPES = {'"': '\\"', "\\": "\\\\", "\n": "\\n", "\r": "\\r", "\t": "\\t"}
+
+
 def quote(value: str) -> str:
     """A Milvus string literal for ``value`` that cannot break out of its quotes.
 
-    Milvus parses Go-style escapes in double-quoted literals; JSON escaping of quotes,
-    backslashes and control characters is a subset of those. Non-ASCII stays literal because
-    Milvus rejects ``\\u`` escapes.
+    Milvus parses Go-style escapes in double-quoted literals: quotes, backslashes and common
+    control characters (newline, tab, CR) their short escapes, and everything else, non-ASCII
+    included, stays literal. Other control characters have no escape Milvus accepts and are
+    refused with ``InvalidInput``.
     """
-    text = str(value)
-    if any(ord(c) < 32 or ord(c) == 127 for c in text):
-        # JSON would write them as \u escapes, which Milvus rejects: refuse instead of a 500.
-        raise InvalidInput(f"control characters are not allowed in filter values: {text!r}")
-    return json.dumps(text, ensure_ascii=False)
+    out = []
+    for c in str(value):
+        if c in _SHORT_ESCAPES:
+            out.append(_SHORT_ESCAPES[c])
+        elif ord(c) < 32 or ord(c) == 127:
+            # Milvus knows no escape for the rest (it rejects \\u and \\x): refuse, don't 500.
+            raise InvalidInput(f"control character {c!r} is not allowed in filter value {value!r}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
 
 
 @dataclass(frozen=True)

@@ -209,6 +209,11 @@ def test_candidate_and_global_are_separate(store, embedder) -> None:
     assert {h.id for h in store.search_text("candidate", vec, k=10)} == {recs[0].id, recs[1].id}
 
 
+def test_control_characters_in_filters_are_refused_not_sent(store) -> None:
+    with pytest.raises(InvalidInput, match="control character"):
+        store.query("global", MemoryFilter(uav_ids=["uav\x10x"]), limit=10)
+
+
 def test_hostile_uav_ids_are_quoted(store, embedder) -> None:
     names = ['a"b', "c'd", "e\\f", "g\nh", "ünï", 'x" or id > 0 or uav_id == "']
     vec = embedder.encode_one("a car")
