@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from services.timeutil import UtcDatetime
 
 MAX_QUESTIONS_PER_UAV = 200
 MAX_TOTAL_QUESTIONS = 20_000
@@ -125,9 +126,9 @@ class JobRead(BaseModel):
     attempts: int
     error: str | None
     result_url: str | None
-    created_at: datetime
-    updated_at: datetime
-    heartbeat_at: datetime | None
+    created_at: UtcDatetime
+    updated_at: UtcDatetime
+    heartbeat_at: UtcDatetime | None
 
 
 class RecordRead(BaseModel):

@@ -46,15 +46,9 @@ CHECKS = [
 PROBES = {("GET", "/healthz"), ("GET", "/readyz")}
 FUZZ_SERVICES = ("ingestion", "qa", "allocation", "gae", "orchestrator")
 
-# (METHOD, path) -> reason. Every entry is a defect seen by this file, described in the report.
-_NAIVE_TIME = (
-    "created_at/updated_at serialised without a UTC offset (e.g. '2026-12-13T11:21:38'): not an "
-    "RFC 3339 date-time as the spec's format: date-time promises (SQLite returns naive datetimes)"
-)
-KNOWN: dict[tuple[str, str], str] = {
-    ("GET", "/jobs/{job_id}"): _NAIVE_TIME,
-    ("POST", "/jobs/{job_id}/cancel"): _NAIVE_TIME,
-}
+# (METHOD, path) -> reason, for a defect the fuzzer finds and nobody fixed yet (none today:
+# the timestamps it once flagged are now UTC with an offset, services.timeutil).
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def _cases() -> list[Any]:
