@@ -171,12 +171,18 @@ async def upload_frame(
     return FrameRead(**service.frame_views(session, [outcomes[0].frame])[0])
 
 
+# A batch whose every frame was already stored answers 200 with the existing frames.
+_REPLAYED_BATCH: dict[int | str, dict] = {
+    200: {"model": FrameBatchResult, "description": "Every frame already stored (replay)"}
+}
+
+
 @router.post(
     "/uavs/{uav_id}/frames/batch",
     response_model=FrameBatchResult,
     status_code=201,
     summary="Upload many frames (JSON, images as base64) to the global memory",
-    responses=error_responses(404, 409, 413, 415, 422, 503),
+    responses=_REPLAYED_BATCH | error_responses(404, 409, 413, 415, 422, 503),
 )
 def upload_frames_batch(
     uav_id: str,
@@ -207,7 +213,7 @@ def upload_frames_batch(
     response_model=FrameBatchResult,
     status_code=201,
     summary="Upload a round's pilot frames (candidate memory, not the global memory)",
-    responses=error_responses(404, 409, 413, 415, 422, 503),
+    responses=_REPLAYED_BATCH | error_responses(404, 409, 413, 415, 422, 503),
 )
 def upload_pilots(
     uav_id: str,
