@@ -1,0 +1,1 @@
+"""Authentication, roles and per-key rate limits (issue #6)."""
