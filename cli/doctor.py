@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 from collections.abc import Callable
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -45,8 +45,26 @@ def _check_embedding(model: str) -> str:
 
 def doctor(
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table")] = False,
+    check_data: Annotated[
+        bool,
+        typer.Option(
+            "--check-data",
+            help="Also compare SQL frames with Milvus vectors and blobs (orphans both ways)",
+        ),
+    ] = False,
+    repair: Annotated[
+        bool,
+        typer.Option(
+            "--repair",
+            help="Check the data, then delete orphan vectors and re-write missing/stale ones",
+        ),
+    ] = False,
 ) -> None:
-    """Check packages, database, Milvus and the embedding model; exit 1 if something fails."""
+    """Check packages, database, Milvus and the embedding model; exit 1 if something fails.
+
+    With ``--check-data`` / ``--repair`` the memory itself is checked (and repaired) too, and
+    the exit code is 1 while any inconsistency is left.
+    """
     import json
 
     from rich.console import Console
@@ -68,17 +86,118 @@ def doctor(
             results.append((name, True, fn()))
         except Exception as exc:  # noqa: BLE001 - doctor reports, never crashes
             results.append((name, False, f"{type(exc).__name__}: {getattr(exc, 'message', exc)}"))
+    rows = [{"check": n, "ok": ok, "detail": d} for n, ok, d in results]
+    data: dict[str, Any] | None = None
+    if check_data or repair:
+        data = _data_section(settings, repair=repair)
     if json_out:
-        typer.echo(json.dumps([{"check": n, "ok": ok, "detail": d} for n, ok, d in results]))
+        typer.echo(json.dumps(rows if data is None else {"checks": rows, "data": data}))
     else:
+        console = Console()
         table = Table(title=f"laqa doctor (data dir {settings.data_dir})")
         for col in ("check", "ok", "detail"):
             table.add_column(col)
         for name, ok, detail in results:
             table.add_row(name, "[green]yes[/green]" if ok else "[red]no[/red]", detail)
-        Console().print(table)
-    if not all(ok for _, ok, _ in results):
+        console.print(table)
+        if data is not None:
+            _print_data(console, data)
+    if not all(ok for _, ok, _ in results) or (data is not None and not data.get("ok")):
         raise typer.Exit(code=1)
+
+
+def _data_section(settings: Any, *, repair: bool) -> dict[str, Any]:
+    """The consistency report (or repair report) as JSON-able data; errors become a field."""
+    try:
+        return _run_data(settings, repair=repair)
+    except Exception as exc:  # noqa: BLE001 - doctor reports, never crashes
+        msg = getattr(exc, "message", None) or str(exc)
+        return {"ok": False, "error": f"{type(exc).__name__}: {msg}"}
+
+
+def _run_data(settings: Any, *, repair: bool) -> dict[str, Any]:
+    import sqlalchemy as sa
+
+    from services.db.session import make_engine, session_scope
+    from services.ingestion import consistency
+
+    engine = make_engine(settings.database_url)
+    try:
+        with engine.connect() as conn:
+            if not sa.inspect(conn).has_table("frames"):
+                raise RuntimeError("the database is not migrated (laqa up migrates it)")
+        with session_scope(engine) as session:
+            if not repair:
+                report = consistency.check(
+                    session,
+                    consistency.open_check_store(settings),
+                    blob_root=settings.blob_root,
+                    stale_after_s=settings.job_stale_after_s,
+                )
+                return {"mode": "check", **report.to_dict()}
+            result = consistency.repair(
+                session, _ingest_context(settings), stale_after_s=settings.job_stale_after_s
+            )
+            return {"mode": "repair", **result.to_dict()}
+    finally:
+        engine.dispose()
+
+
+def _ingest_context(settings: Any) -> Any:
+    """What the repair re-writes vectors through: the same backends an upload uses."""
+    from services.blobs import get_blob_store
+    from services.embedding import get_embedder
+    from services.ingestion.service import IngestContext
+    from services.memory.client import open_store
+
+    embedder = get_embedder(settings)
+    captioner = None
+    if settings.caption_backend != "provided":
+        from services.captioning.factory import get_captioner
+
+        captioner = get_captioner(settings)
+    return IngestContext(
+        store=open_store(settings, dim=embedder.dim),
+        embedder=embedder,
+        blobs=get_blob_store(settings),
+        settings=settings,
+        captioner=captioner,
+    )
+
+
+def _print_data(console: Any, data: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    if "error" in data:
+        console.print(f"[red]data check failed:[/red] {data['error']}")
+        return
+    if data["mode"] == "repair":
+        reports = [("before repair", data["before"]), ("after repair", data["after"])]
+    else:
+        reports = [("data", data)]
+    findings = ("missing", "orphans", "duplicates", "stale", "unfinished")
+    for title, rep in reports:
+        table = Table(title=f"{title}: {rep['frames']} frames, {rep['problems']} problems")
+        for col in ("collection", "expected", "vectors", *findings):
+            table.add_column(col)
+        for name, c in rep["collections"].items():
+            counts = [str(c[k]["count"]) for k in findings]
+            table.add_row(name, str(c["expected"]), str(c["vectors"]), *counts)
+        console.print(table)
+        for key in ("frames_without_membership", "missing_blobs", "unreferenced_blobs"):
+            if rep[key]["count"]:
+                console.print(f"{key}: {rep[key]['count']} (e.g. {rep[key]['sample'][:5]})")
+        if rep["stale_jobs"]["count"]:
+            console.print(f"stale running jobs (the reaper re-queues them): {rep['stale_jobs']}")
+    if data["mode"] == "repair":
+        retry = data["retry"]
+        console.print(
+            f"repair: deleted vectors {data['deleted_vectors'] or 0}, re-queued "
+            f"{data['requeued_frames']} frames, retried {retry['attempted']} "
+            f"({retry['stored']} stored, {retry['failed']} failed)"
+        )
+        for err in retry["errors"]:
+            console.print(f"[red]{err}[/red]")
 
 
 def _package(name: str) -> str:

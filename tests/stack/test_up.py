@@ -63,9 +63,19 @@ def _stop(proc: subprocess.Popen[bytes], state: dict[str, Any], sig: int) -> Non
     assert not [p for p in pids if _alive(p)], "child processes outlived laqa up"
 
 
+def _admin_key(data_dir: Path) -> str:
+    """Auth is on by default: an admin key made the way an operator makes one."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LAQA_")}
+    env["LAQA_DATA_DIR"] = str(data_dir)
+    cmd = [LAQA, "keys", "create", "--role", "admin"]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, timeout=120)
+    return out.stdout.strip().splitlines()[-1]
+
+
 def test_up_serves_ingestion_and_survives_restart(tmp_path: Path) -> None:
     data_dir = tmp_path / "stack"
     data_dir.mkdir()
+    auth = {"X-API-Key": _admin_key(data_dir)}
     port, milvus_port = free_port(), free_port()
     url = f"http://127.0.0.1:{port}"
     proc = _up(data_dir, port, milvus_port)
@@ -73,7 +83,7 @@ def test_up_serves_ingestion_and_survives_restart(tmp_path: Path) -> None:
         state = _wait_ready(proc, url, data_dir)
         names = [c["name"] for c in state["children"]]
         assert names[0] == "milvus-lite" and any(n.startswith("api") for n in names)
-        with httpx.Client(base_url=url, timeout=180) as client:
+        with httpx.Client(base_url=url, timeout=180, headers=auth) as client:
             assert client.get("/docs").status_code == 200
             assert "/uavs/{uav_id}/frames" in client.get("/openapi.json").json()["paths"]
             assert client.post("/uavs", json={"id": "uav-07"}).status_code == 201
@@ -124,7 +134,7 @@ def test_up_serves_ingestion_and_survives_restart(tmp_path: Path) -> None:
     try:
         state = _wait_ready(proc, url, data_dir)
         assert [c["name"] for c in state["children"]] == ["milvus-lite", "api (api.ingestion)"]
-        with httpx.Client(base_url=url, timeout=180) as client:
+        with httpx.Client(base_url=url, timeout=180, headers=auth) as client:
             assert client.get(f"/frames/{frame_id}").json()["caption"].startswith("a yellow")
             hits = client.get("/memories", params={"q": "school bus", "k": 3}).json()["hits"]
             assert hits[0]["id"] == frame_id

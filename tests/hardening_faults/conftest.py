@@ -1,0 +1,169 @@
+"""Real processes to break: a private PostgreSQL cluster and a uvicorn service subprocess.
+
+The PostgreSQL server restarted here is a real ``postgres`` of the machine's installation, but a
+cluster of its own (``initdb`` in a temporary directory, on a free port): restarting the shared
+server at 127.0.0.1:5432 would cut the connections of every other test using it at that moment,
+and a restart of this one exercises exactly the same client path (connections dropped, refused
+while down, accepted again after).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from services.config import Settings
+from services.memory.server import free_port, port_open
+from services.stack import child_env, wait_http
+
+REPO = Path(__file__).resolve().parents[2]
+PG_USER = "postgres"  # the OS user the cluster runs as (postgres refuses to run as root)
+
+
+def _pg_bin() -> Path:
+    """The installed server's bin directory (``pg_config --bindir``, else Debian's layout)."""
+    with contextlib.suppress(OSError, subprocess.CalledProcessError):
+        out = subprocess.run(["pg_config", "--bindir"], capture_output=True, text=True, check=True)
+        path = Path(out.stdout.strip())
+        if (path / "initdb").exists():
+            return path
+    found = sorted(Path("/usr/lib/postgresql").glob("*/bin/initdb"))
+    if not found:
+        raise RuntimeError("no PostgreSQL server installation found (initdb)")
+    return found[-1].parent
+
+
+@dataclass
+class PrivatePostgres:
+    """One PostgreSQL cluster in a temporary directory, owned by the ``postgres`` OS user."""
+
+    root: Path
+    port: int = field(default_factory=free_port)
+    bindir: Path = field(default_factory=_pg_bin)
+
+    @property
+    def data(self) -> Path:
+        return self.root / "data"
+
+    def url(self, db: str = "postgres") -> str:
+        return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/{db}"
+
+    def _run(self, *args: str) -> None:
+        cmd = [str(self.bindir / args[0]), *args[1:]]
+        if os.geteuid() == 0:
+            cmd = ["runuser", "-u", PG_USER, "--", *cmd]
+        subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+
+    def init(self) -> PrivatePostgres:
+        if os.geteuid() == 0:
+            shutil.chown(self.root, PG_USER)
+        self._run("initdb", "-D", str(self.data), "-A", "trust", "-U", "postgres", "--no-sync")
+        return self.start()
+
+    def start(self) -> PrivatePostgres:
+        opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 -c fsync=off"
+        log = str(self.root / "postgres.log")
+        self._run("pg_ctl", "-D", str(self.data), "-o", opts, "-l", log, "-w", "-t", "60", "start")
+        return self
+
+    def stop(self, mode: str = "fast") -> None:
+        """``fast``: roll back and disconnect every client; ``immediate``: like a crash."""
+        self._run("pg_ctl", "-D", str(self.data), "-m", mode, "-w", "-t", "60", "stop")
+
+    @property
+    def running(self) -> bool:
+        return port_open("127.0.0.1", self.port)
+
+    def create_database(self, name: str) -> str:
+        import sqlalchemy as sa
+
+        admin = sa.create_engine(self.url(), isolation_level="AUTOCOMMIT")
+        with admin.connect() as conn:
+            conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
+        admin.dispose()
+        return self.url(name)
+
+
+@pytest.fixture
+def private_pg() -> Iterator[PrivatePostgres]:
+    root = Path(tempfile.mkdtemp(prefix="laqa-pg-"))
+    pg = PrivatePostgres(root)
+    try:
+        pg.init()
+        yield pg
+    finally:
+        with contextlib.suppress(Exception):
+            pg.stop("immediate")
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@dataclass
+class ServiceProcess:
+    """``uvicorn api.<module>:app`` as its own process, with these settings in its env."""
+
+    settings: Settings
+    module: str = "api.ingestion"
+    log_path: Path | None = None
+    process: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.settings.port}"
+
+    def start(self, *, timeout_s: float = 180.0) -> ServiceProcess:
+        env = child_env(self.settings) | {"LAQA_AUTH_ENABLED": "false"}
+        log = open(self.log_path or os.devnull, "ab")  # noqa: SIM115 - the child owns it
+        cmd = [sys.executable, "-m", "uvicorn", f"{self.module}:app", "--host", "127.0.0.1"]
+        cmd += ["--port", str(self.settings.port), "--log-level", "warning"]
+        try:
+            self.process = subprocess.Popen(  # noqa: S603
+                cmd,
+                cwd=REPO,
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        finally:
+            log.close()
+        wait_http(f"{self.url}/healthz", timeout_s=timeout_s, process=self.process)
+        return self
+
+    def stop(self) -> None:
+        if self.process is None:
+            return
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=5)
+        self.process = None
+
+
+@pytest.fixture
+def service_process() -> Iterator[list[ServiceProcess]]:
+    """Collects started services and stops them at test end, failing or not."""
+    started: list[ServiceProcess] = []
+    yield started
+    for svc in started:
+        svc.stop()
+
+
+def wait_until(pred: object, *, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():  # type: ignore[operator]
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
