@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -203,11 +204,14 @@ def main() -> None:
         console.print(f"inserted {args.frames} frames in {insert_s:.1f} s")
 
         # baseline: the floor under any /ask (one embedding + one top-5 search, in-process)
-        base = []
+        base, base_embed = [], []
         for i in range(max(50, args.requests // 3)):
             t0 = time.perf_counter()
-            store.search_text("global", embedder.encode_one(QUESTIONS[i % len(QUESTIONS)]), k=5)
+            vec = embedder.encode_one(QUESTIONS[i % len(QUESTIONS)])
+            t1 = time.perf_counter()
+            store.search_text("global", vec, k=5)
             base.append((time.perf_counter() - t0) * 1000)
+            base_embed.append((t1 - t0) * 1000)
 
         db_url = f"sqlite:///{tmp / 'laqa.db'}"
         upgrade(db_url)
@@ -218,11 +222,13 @@ def main() -> None:
             "LAQA_MILVUS_URI": server.uri,
             "LAQA_MILVUS_COLLECTION_PREFIX": prefix,
             "LAQA_LLM_BACKEND": "extractive",
+            "LAQA_AUTH_ENABLED": "false",  # measure /ask, not key checks (auth is default ON)
         }
         api = start_api(env, port, tmp / "uvicorn.log")
         url = f"http://127.0.0.1:{port}"
         try:
             lat, server_ms, rounds, errors = [], [], [], 0
+            overhead, tools, calls = [], {}, []  # where the time goes, from each answer's trace
             with httpx.Client(base_url=url, timeout=300) as http:
                 for i in range(args.warmup):  # the first request loads the embedder
                     http.post("/ask", json={"question": QUESTIONS[i % len(QUESTIONS)]})
@@ -236,8 +242,14 @@ def main() -> None:
                         if r.status_code != 200:
                             errors += 1
                         else:
-                            server_ms.append(r.json()["latency_ms"])
-                            rounds.append(r.json()["rounds"])
+                            body = r.json()
+                            server_ms.append(body["latency_ms"])
+                            rounds.append(body["rounds"])
+                            overhead.append(lat[-1] - body["latency_ms"])
+                            steps = [t for t in body["trace"] if t.get("tool")]
+                            calls.append(sum(1 for t in steps if not t.get("prefetched")))
+                            for t in steps:
+                                tools[t["tool"]] = tools.get(t["tool"], 0.0) + float(t["ms"])
                         progress.advance(task)
             console.print(f"load test: {args.concurrency} threads for {args.duration_s} s")
             load = load_test(url, args.concurrency, args.duration_s)
@@ -249,6 +261,7 @@ def main() -> None:
                 api.kill()
                 api.wait(timeout=20)
 
+    shutil.rmtree(tmp, ignore_errors=True)  # the memory is only needed for the run
     result = {
         "frames": args.frames,
         "uavs": args.uavs,
@@ -261,10 +274,16 @@ def main() -> None:
             "p99_ms": round(percentile(lat, 99), 1),
             "server_p50_ms": round(percentile(server_ms, 50), 1),
             "mean_rounds": round(statistics.fmean(rounds), 2) if rounds else None,
+            "mean_milvus_calls": round(statistics.fmean(calls), 2) if calls else None,
+            # per request: each tool's share (embedding included in search_text*), and what the
+            # agent does not see (HTTP, JSON, validation, the SQL write of the answer)
+            "mean_ms_by_tool": {k: round(v / max(len(calls), 1), 1) for k, v in tools.items()},
+            "http_json_sql_p50_ms": round(percentile(overhead, 50), 1),
         },
         "baseline_embed_plus_search": {
             "p50_ms": round(percentile(base, 50), 1),
             "p99_ms": round(percentile(base, 99), 1),
+            "embed_p50_ms": round(percentile(base_embed, 50), 1),
         },
         "load": load,
         "targets": {"p50_ms": 100, "p99_ms": 300, "errors": 0},

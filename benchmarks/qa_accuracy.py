@@ -1,11 +1,15 @@
 """QA accuracy per question type on simulator scenarios: full memory vs M0 only (Remember).
 
-For each Town04 seed: generate the scenario, store every frame in a real Milvus Lite server
-(the initial-memory UAVs as round 0 = M0, the others as round 1), then answer the scenario's
-questions with the extractive agent — the same code path as ``/ask`` — once over the full memory
-and once over M0 only, and judge them with ``services.qa.scoring`` (presence exact, where within
-50 m in x–y, which as a subset of the true observers, when within a sighting window ± 5 s).
-The agent sees only the memory; ground truth is used by the judge alone.
+For each Town04 seed: generate the scenario with onboard-detector boxes, store every frame in a
+real Milvus Lite server (the initial-memory UAVs as round 0 = M0, the others as round 1; each
+frame's boxes projected onto the ground with ``services.qa.projection``, as ingestion does),
+then answer the scenario's questions with the extractive agent — the same code path as ``/ask``
+— over three views: the full memory without detections (``where`` from the observer's pose),
+the full memory with detections (``where`` from projected boxes), and M0 only. Judged with
+``services.qa.scoring`` (OpenMAMS-style: presence exact, where within 50 m in x–y, which as a
+subset of the true observers, when within a sighting window ± 5 s); ``which_exact`` also asks
+for the exact set of reporting UAVs. The agent sees only the memory; ground truth is used by
+the judge alone.
 
     python benchmarks/qa_accuracy.py --seeds 0 1 2 [--frames-per-uav 300] [--out DIR]
 
@@ -15,9 +19,11 @@ Prints a table and JSON; writes ``qa_accuracy.json`` and ``qa_accuracy.png`` und
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -41,6 +47,7 @@ from services.memory.schemas import MemoryFilter, MemoryRecord  # noqa: E402
 from services.memory.server import MilvusLiteServer, free_port  # noqa: E402
 from services.memory.store import MemoryStore  # noqa: E402
 from services.qa.agent import answer_question  # noqa: E402
+from services.qa.projection import camera_intrinsics, ground_detections  # noqa: E402
 from services.qa.scoring import QUESTION_TYPES, accuracy_by_type, judge, position_error_m  # noqa: E402
 from services.simulator.generate import generate_scenario  # noqa: E402
 
@@ -53,6 +60,41 @@ def embed_unique(embedder: Embedder, captions: list[str]) -> np.ndarray:
     vecs = embedder.encode(uniq)
     index = {c: i for i, c in enumerate(uniq)}
     return vecs[[index[c] for c in captions]]
+
+
+def frame_detections(scenario, frame) -> list[dict]:
+    """The frame's detector boxes as ingestion stores them: projected onto the ground."""
+    if not frame.detections:
+        return []
+    intr = camera_intrinsics(dataclasses.asdict(scenario.uav(frame.uav_id).camera))
+    boxes = [{"label": d.label, "box": d.bbox} for d in frame.detections]
+    return ground_detections(boxes, frame.pose, intr)
+
+
+class WithoutDetections:
+    """A retriever view whose hits carry no detections (the observer-pose baseline)."""
+
+    def __init__(self, inner: MemoryRetriever) -> None:
+        self.inner = inner
+
+    @staticmethod
+    def _strip(hits):
+        return [dataclasses.replace(h, detections=()) for h in hits]
+
+    def search_text(self, query, *, k):
+        return self._strip(self.inner.search_text(query, k=k))
+
+    def search_text_many(self, queries, *, k):
+        return [self._strip(h) for h in self.inner.search_text_many(queries, k=k)]
+
+    def search_position(self, xyz, *, k, radius_m=None):
+        return self._strip(self.inner.search_position(xyz, k=k, radius_m=radius_m))
+
+    def search_time(self, t0, t1, *, k, filters=None):
+        return self._strip(self.inner.search_time(t0, t1, k=k, filters=filters))
+
+    def search_time_windows(self, windows, *, limit):
+        return self._strip(self.inner.search_time_windows(windows, limit=limit))
 
 
 def load_memory(store: MemoryStore, embedder: Embedder, scenario) -> int:
@@ -69,6 +111,7 @@ def load_memory(store: MemoryStore, embedder: Embedder, scenario) -> int:
             pose=f.pose,
             caption=f.caption,
             embedding=vecs[i],
+            detections=frame_detections(scenario, f),
         )
         for i, f in enumerate(frames)
     ]
@@ -76,18 +119,21 @@ def load_memory(store: MemoryStore, embedder: Embedder, scenario) -> int:
 
 
 def evaluate(retriever, questions, progress, task, top_k: int, max_rounds: int):
-    results, errors_m, latencies_ms = [], [], []
+    results, errors_m, latencies_ms, exact_which = [], [], [], []
     for q in questions:
         ans = answer_question(retriever, q.question, top_k=top_k, max_rounds=max_rounds)
         ok = judge(q.type, q.expected, ans)
         results.append((q.type, ok))
+        if q.type == "which":  # the exact reporting set, stricter than the subset rule
+            exact = set(ans.uav_ids) == set(q.expected.get("uav_ids") or ())
+            exact_which.append(exact)
         latencies_ms.append(ans.latency_ms)
         if q.type == "where" and q.expected.get("position") is not None:
             err = position_error_m(ans.position, q.expected["position"])
             if math.isfinite(err):
                 errors_m.append(err)
         progress.advance(task)
-    return results, errors_m, latencies_ms
+    return results, errors_m, latencies_ms, exact_which
 
 
 def main() -> None:
@@ -103,51 +149,62 @@ def main() -> None:
 
     embedder = Embedder()
     tmp = Path(tempfile.mkdtemp(prefix="laqa-qa-acc-"))
-    conditions = {"full": [], "m0_only": []}
-    where_err = {"full": [], "m0_only": []}
-    lat = {"full": [], "m0_only": []}
+    names = ("full", "full_detections", "m0_only")
+    conditions: dict[str, list] = {n: [] for n in names}
+    where_err: dict[str, list] = {n: [] for n in names}
+    lat: dict[str, list] = {n: [] for n in names}
+    which_exact: dict[str, list] = {n: [] for n in names}
     per_seed = []
     with MilvusLiteServer(data_dir=tmp / "milvus", port=free_port()) as server:
         client = connect(uri=server.uri)
         for seed in args.seeds:
             t0 = time.perf_counter()
-            scenario = generate_scenario(args.preset, seed=seed, frames_per_uav=args.frames_per_uav)
+            scenario = generate_scenario(
+                args.preset, seed=seed, frames_per_uav=args.frames_per_uav, detections=True
+            )
             store = MemoryStore(client, dim=embedder.dim, prefix="qaacc" + uuid.uuid4().hex[:8])
             store.ensure_collections()
             n = load_memory(store, embedder, scenario)
             load_s = time.perf_counter() - t0
             qs = scenario.questions
+            m0 = MemoryRetriever(store, embedder, base_filter=MemoryFilter(max_round=0))
             views = {
-                "full": MemoryRetriever(store, embedder),
-                "m0_only": MemoryRetriever(store, embedder, base_filter=MemoryFilter(max_round=0)),
+                "full": WithoutDetections(MemoryRetriever(store, embedder)),
+                "full_detections": MemoryRetriever(store, embedder),
+                "m0_only": WithoutDetections(m0),
             }
             row = {"seed": seed, "frames": n, "questions": len(qs), "load_s": round(load_s, 1)}
             with Progress(console=console, transient=True) as progress:
                 for name, retriever in views.items():
                     task = progress.add_task(f"seed {seed} {name}", total=len(qs))
-                    res, errs, lats = evaluate(
+                    res, errs, lats, exact = evaluate(
                         retriever, qs, progress, task, args.top_k, args.max_rounds
                     )
                     conditions[name] += res
                     where_err[name] += errs
                     lat[name] += lats
+                    which_exact[name] += exact
                     acc = accuracy_by_type(res)
                     row[name] = {k: round(v.accuracy, 4) for k, v in acc.items()}
             per_seed.append(row)
             store.drop_collections()
             console.print(f"seed {seed}: {n} frames, {len(qs)} questions, {row}")
 
+    shutil.rmtree(tmp, ignore_errors=True)  # the memory is only needed for the run
     summary = {}
     for name, res in conditions.items():
         acc = accuracy_by_type(res)
         errs = where_err[name]
+        exact = which_exact[name]
         summary[name] = {
-            "accuracy": {k: round(v.accuracy, 4) for k, v in acc.items()},
+            "accuracy": {k: round(v.accuracy, 4) for k, v in acc.items()}
+            | {"which_exact": round(statistics.fmean(exact), 4) if exact else float("nan")},
             "n": {k: v.n for k, v in acc.items()},
             "where_error_m": {
                 "n_answered": len(errs),
                 "median": round(statistics.median(errs), 2) if errs else None,
                 "mean": round(statistics.fmean(errs), 2) if errs else None,
+                "p90": round(float(np.percentile(errs, 90)), 2) if errs else None,
             },
             "latency_ms_p50": round(statistics.median(lat[name]), 1) if lat[name] else None,
         }
@@ -165,14 +222,15 @@ def main() -> None:
 
     table = Table(title=f"QA accuracy ({args.preset}, seeds {args.seeds}, extractive)")
     table.add_column("memory")
-    for t in (*QUESTION_TYPES, "all"):
+    cols = (*QUESTION_TYPES, "which_exact", "all")
+    for t in cols:
         table.add_column(t)
-    table.add_column("where err median (m)")
+    table.add_column("where err median / p90 (m)")
     for name, s in summary.items():
         table.add_row(
             name,
-            *(f"{s['accuracy'].get(t, float('nan')):.3f}" for t in (*QUESTION_TYPES, "all")),
-            str(s["where_error_m"]["median"]),
+            *(f"{s['accuracy'].get(t, float('nan')):.3f}" for t in cols),
+            f"{s['where_error_m']['median']} / {s['where_error_m']['p90']}",
         )
     Console().print(table)
     print(json.dumps(out["summary"], indent=1))
@@ -188,9 +246,10 @@ def _plot(summary: dict, path: Path, args: argparse.Namespace) -> None:
     types = [*QUESTION_TYPES, "all"]
     x = np.arange(len(types))
     fig, ax = plt.subplots(figsize=(7, 3.6))
+    width = 0.8 / len(summary)
     for i, (name, s) in enumerate(summary.items()):
         vals = [s["accuracy"].get(t, float("nan")) for t in types]
-        ax.bar(x + (i - 0.5) * 0.38, vals, 0.38, label=name.replace("_", " "))
+        ax.bar(x + (i - (len(summary) - 1) / 2) * width, vals, width, label=name.replace("_", " "))
     ax.set_xticks(x, types)
     ax.set_ylim(0, 1)
     ax.set_ylabel("accuracy")

@@ -240,6 +240,7 @@ def _extractive(
     pool = _Pool()
     trace: list[dict[str, Any]] = [{"step": "parse", **parsed.as_dict()}]
     queries = _text_queries(parsed)
+    prefetched = _prefetch(retriever, queries[:max_rounds], top_k, trace, deadline)
     rounds = 0
     position_done = False
     while rounds < max_rounds:
@@ -273,13 +274,26 @@ def _extractive(
             break
         query = queries.pop(0)
         rounds += 1
-        hits = _timed_tool(
-            trace,
-            rounds,
-            "search_text",
-            {"query": query, "k": top_k},
-            lambda q=query: retriever.search_text(q, k=top_k),
-        )
+        if query in prefetched:  # answered by the batched call: no second round trip
+            hits = prefetched.pop(query)
+            trace.append(
+                {
+                    "round": rounds,
+                    "tool": "search_text",
+                    "args": {"query": query, "k": top_k},
+                    "hits": len(hits),
+                    "ms": 0.0,
+                    "prefetched": True,
+                }
+            )
+        else:
+            hits = _timed_tool(
+                trace,
+                rounds,
+                "search_text",
+                {"query": query, "k": top_k},
+                lambda q=query: retriever.search_text(q, k=top_k),
+            )
         trace[-1]["new"] = pool.add(hits)
         if not hits:  # an empty memory (or filter) will not fill up on a rephrase
             break
@@ -290,6 +304,38 @@ def _extractive(
         {"step": "answer", "type": ans.type, "match": ans.match, "supporting": ans.supporting_ids}
     )
     return _from_reader(ans, pool, rounds, trace)
+
+
+def _prefetch(
+    retriever: Retriever,
+    planned: list[str],
+    top_k: int,
+    trace: list[dict[str, Any]],
+    deadline: float,
+) -> dict[str, list[Any]]:
+    """Every text query the rounds may need, embedded and searched in one call.
+
+    Each round's query is fixed before any hit is seen (question, entity, synonyms), so asking
+    them together gives the very hits the rounds would get one by one, for the price of one
+    search: on Milvus Lite a search costs a pass over the whole collection whatever the number
+    of query vectors. Rounds that end early simply leave the rest unused. Retrievers without
+    ``search_text_many`` (and single-query plans) keep the round-by-round path.
+    """
+    many = getattr(retriever, "search_text_many", None)
+    if many is None or len(planned) < 2 or time.monotonic() > deadline:
+        return {}
+    t0 = time.perf_counter()
+    results = many(planned, k=top_k)
+    trace.append(
+        {
+            "round": 1,
+            "tool": "search_text_many",
+            "args": {"queries": planned, "k": top_k},
+            "hits": sum(len(r) for r in results),
+            "ms": round((time.perf_counter() - t0) * 1000, 2),
+        }
+    )
+    return dict(zip(planned, results, strict=True))
 
 
 def _corroborate(
@@ -305,8 +351,9 @@ def _corroborate(
     A real object stays in a camera's view for several consecutive frames; a caption error
     (hallucination, wrong colour) is a lone frame. A sighting counts when another frame of the
     same UAV within ``CORROBORATION_WINDOW_S`` also mentions the target, or when that UAV has
-    no frame that close (sparse captures cannot contradict it). Checked per UAV with one time
-    query (the ReMEmbR time tool), at most ``MAX_CORROBORATION_CALLS`` of them.
+    no frame that close (sparse captures cannot contradict it). At most
+    ``MAX_CORROBORATION_CALLS`` sightings are checked, all in one time query (the ReMEmbR time
+    tool) when the retriever offers ``search_time_windows``, else one query each.
     """
     found, _ = mentioning(parsed, pool.all(), lexicon=lex)
     if not found:
@@ -314,35 +361,66 @@ def _corroborate(
     by_uav: dict[str, list[Evidence]] = {}
     for ev in found:
         by_uav.setdefault(ev.uav_id, []).append(ev)
-    rejected: set[int] = set()
-    calls = 0
     w = CORROBORATION_WINDOW_S
-    for uav, sightings in sorted(by_uav.items(), key=lambda kv: -len(kv[1])):
+    todo: list[Evidence] = []  # sightings no other pool sighting vouches for, most-seen UAV first
+    for _, sightings in sorted(by_uav.items(), key=lambda kv: -len(kv[1])):
         for ev in sightings:
             if any(o.memory_id != ev.memory_id and abs(o.time - ev.time) <= w for o in sightings):
                 continue  # two nearby sightings in the pool corroborate each other
-            if calls >= MAX_CORROBORATION_CALLS or time.monotonic() > deadline:
-                continue  # unchecked: kept
-            calls += 1
-            flt = MemoryFilter(uav_ids=[uav])
+            todo.append(ev)
+    todo = todo[:MAX_CORROBORATION_CALLS]  # the rest stay unchecked: kept
+    if not todo or time.monotonic() > deadline:
+        return set()
+    windows = [(ev.uav_id, ev.time - w, ev.time + w) for ev in todo]
+    if hasattr(retriever, "search_time_windows"):  # one query for every window
+        hits = _timed_tool(
+            trace,
+            0,
+            "search_time",
+            {"windows": [list(x) for x in windows], "k": NEIGHBOUR_K * len(windows)},
+            lambda: retriever.search_time_windows(  # type: ignore[attr-defined]
+                windows, limit=NEIGHBOUR_K * len(windows)
+            ),
+        )
+        trace[-1]["step"] = "corroborate"
+        near = [evidence_from_hit(h) for h in hits]
+        around = {
+            ev.memory_id: [
+                o
+                for o in near
+                if o.uav_id == ev.uav_id
+                and abs(o.time - ev.time) <= w
+                and o.memory_id != ev.memory_id
+            ]
+            for ev in todo
+        }
+    else:
+        around = {}
+        for ev in todo:
+            if time.monotonic() > deadline:
+                break
+            flt = MemoryFilter(uav_ids=[ev.uav_id])
             hits = _timed_tool(
                 trace,
                 0,
                 "search_time",
-                {"t0": ev.time - w, "t1": ev.time + w, "k": NEIGHBOUR_K, "uav_ids": [uav]},
+                {"t0": ev.time - w, "t1": ev.time + w, "k": NEIGHBOUR_K, "uav_ids": [ev.uav_id]},
                 lambda ev=ev, flt=flt: retriever.search_time(
                     ev.time - w, ev.time + w, k=NEIGHBOUR_K, filters=flt
                 ),
             )
             trace[-1]["step"] = "corroborate"
-            neighbours = [
+            around[ev.memory_id] = [
                 evidence_from_hit(h) for h in hits if int(getattr(h, "id", -1)) != ev.memory_id
             ]
-            if not neighbours:
-                continue
-            confirmed, _ = mentioning(parsed, neighbours, lexicon=lex)
-            if not confirmed:
-                rejected.add(ev.memory_id)
+    rejected: set[int] = set()
+    for ev in todo:
+        neighbours = around.get(ev.memory_id, [])
+        if not neighbours:
+            continue  # sparse capture (or unchecked): nothing contradicts it
+        confirmed, _ = mentioning(parsed, neighbours, lexicon=lex)
+        if not confirmed:
+            rejected.add(ev.memory_id)
     if rejected:
         trace.append({"step": "uncorroborated", "ignored": sorted(rejected)})
     return rejected

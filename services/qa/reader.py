@@ -46,6 +46,7 @@ class Evidence:
             "time": self.time,
             "uav_id": self.uav_id,
             "score": self.score,
+            "detections": [dict(d) for d in self.detections],
         }
 
 

@@ -20,7 +20,21 @@ def _finite_list(values: list[float], field: str) -> list[float]:
 class AskRequest(BaseModel):
     """A question with optional restrictions on what memory it may read."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"question": "Where was the red pickup truck parked?"},
+                {
+                    "question": "Did anyone enter the warehouse after noon?",
+                    "time_window": [43200.0, 50400.0],
+                    "uav_ids": ["uav-01", "uav-02"],
+                    "top_k": 5,
+                    "coordinate_frame": "site-enu",
+                },
+            ]
+        },
+    )
 
     question: str = Field(description="Natural-language question (length ≤ max_question_chars).")
     coordinate_frame: str | None = Field(
@@ -67,6 +81,14 @@ class AskRequest(BaseModel):
         return v
 
 
+class DetectionRead(BaseModel):
+    """A detector output stored with a frame, projected onto the ground."""
+
+    label: str
+    position: list[float] = Field(description="[x, y, z] metres, in the requested frame.")
+    score: float | None = None
+
+
 class EvidenceRead(BaseModel):
     memory_id: int
     caption: str
@@ -74,6 +96,7 @@ class EvidenceRead(BaseModel):
     time: float
     uav_id: str
     score: float
+    detections: list[DetectionRead] = Field(default_factory=list)
 
 
 class AskRead(BaseModel):
@@ -99,7 +122,25 @@ class AskRead(BaseModel):
 class CoordinateFrameCreate(BaseModel):
     """A named SE(3) transform from memory coordinates: p_frame = R @ p_memory + t."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "site-enu",
+                    "rotation": [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+                    "translation": [250.0, -120.0, 0.0],
+                    "description": "Site map ENU: memory frame turned 90° about z, origin moved.",
+                },
+                {
+                    "name": "hangar",
+                    "rotation": [0.0, 0.0, 0.0, 1.0],
+                    "translation": [-12.5, 4.0, 0.0],
+                    "description": "Hangar frame: memory axes, origin at the hangar door.",
+                },
+            ]
+        },
+    )
 
     name: str = Field(pattern=FRAME_NAME_PATTERN)
     rotation: list[list[float]] | list[float] = Field(
@@ -110,6 +151,11 @@ class CoordinateFrameCreate(BaseModel):
 
     @model_validator(mode="after")
     def _finite(self) -> CoordinateFrameCreate:
+        rows = [r for r in self.rotation if isinstance(r, list)]
+        if rows and (
+            len(rows) != len(self.rotation) or len(rows) != 3 or {len(r) for r in rows} != {3}
+        ):
+            raise ValueError("rotation must be a 3×3 matrix or a quaternion [x, y, z, w]")
         flat: list[float] = []
         for row in self.rotation:
             flat.extend(row if isinstance(row, list) else [row])

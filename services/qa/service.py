@@ -26,6 +26,7 @@ from services.qa.schemas import (
     AskRequest,
     CoordinateFrameCreate,
     CoordinateFrameRead,
+    DetectionRead,
     EvidenceRead,
 )
 
@@ -53,6 +54,13 @@ class _EmptyTolerantRetriever:
 
     def search_text(self, query: str, *, k: int) -> list[Any]:
         return self._safe(self.inner.search_text, query, k=k)
+
+    def search_text_many(self, queries: list[str], *, k: int) -> list[list[Any]]:
+        out = self._safe(self.inner.search_text_many, queries, k=k)
+        return out or [[] for _ in queries]
+
+    def search_time_windows(self, windows: list[tuple[str, float, float]], *, limit: int) -> list:
+        return self._safe(self.inner.search_time_windows, windows, limit=limit)
 
     def search_position(self, xyz: Any, *, k: int, radius_m: float | None = None) -> list[Any]:
         return self._safe(self.inner.search_position, xyz, k=k, radius_m=radius_m)
@@ -170,6 +178,15 @@ def to_read(
             time=ev.time,
             uav_id=ev.uav_id,
             score=ev.score,
+            detections=[
+                DetectionRead(
+                    label=str(d.get("label", "")),
+                    position=frames_mod.transform_position(transform, d["position"]),
+                    score=d.get("score"),
+                )
+                for d in ev.detections
+                if d.get("position") is not None
+            ],
         )
         for ev in result.evidence
     ]

@@ -54,7 +54,7 @@ def _item_table(diff: object) -> str | None:
 
 def test_orm_matches_migrated_schema(db_url: str) -> None:
     assert models.Frame.__table__.metadata is Base.metadata
-    upgrade(db_url, "0001_core")
+    upgrade(db_url)  # the core tables at head: later revisions add columns to them too
     engine = make_engine(db_url)
     try:
         with engine.connect() as conn:

@@ -8,6 +8,7 @@ and is shared by the whole session.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import shutil
 import subprocess
@@ -104,10 +105,26 @@ def transformers_serve(request: pytest.FixtureRequest) -> Iterator[str]:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"transformers serve not healthy in {SERVE_LOAD_TIMEOUT_S} s")
             time.sleep(1)
+        _warm_up(base, deadline)
         yield f"{base}/v1"
     finally:
         _stop_serve()
         _serve["log"].close()  # type: ignore[attr-defined]
+
+
+def _warm_up(base: str, deadline: float) -> None:
+    """One 1-token completion: `transformers serve` loads the model on its first request.
+
+    Measured under load: that load alone can outlast a test's 300 s request timeout; paid here
+    once, inside the fixture's own deadline, every test then times only its own generations.
+    """
+    body = {"model": "auto", "messages": [{"role": "user", "content": "hi"}], "max_tokens": 1}
+    with contextlib.suppress(httpx.HTTPError):  # the tests report what is wrong with it
+        httpx.post(
+            f"{base}/v1/chat/completions",
+            json=body,
+            timeout=max(deadline - time.monotonic(), 30.0),
+        )
 
 
 @pytest.fixture(scope="session")

@@ -85,3 +85,52 @@ def test_lone_caption_errors_are_not_trusted(memory):
     assert trusting.yes_no is True and trusting.supporting_ids == [4]
     # sparse frames (no neighbour close in time) cannot be contradicted
     assert answer_question(ret(memory), "Is there a basketball court?").yes_no is True
+
+
+class RoundByRound:
+    """The same memory behind only the three per-call tools (no batched search)."""
+
+    def __init__(self, inner: MemoryRetriever) -> None:
+        self.inner = inner
+
+    def search_text(self, query, *, k):
+        return self.inner.search_text(query, k=k)
+
+    def search_position(self, xyz, *, k, radius_m=None):
+        return self.inner.search_position(xyz, k=k, radius_m=radius_m)
+
+    def search_time(self, t0, t1, *, k, filters=None):
+        return self.inner.search_time(t0, t1, k=k, filters=filters)
+
+
+@pytest.mark.parametrize(
+    "question",
+    ["Is there a red car?", "Is there a police car?", "Where exactly is the fire truck?",
+     "When did the taxi appear?", "Could you take me to the basketball court?"],
+)  # fmt: skip
+def test_batched_rounds_answer_like_round_by_round(memory, question):
+    batched_ret = ret(memory)
+    batched = answer_question(batched_ret, question)
+    plain = answer_question(RoundByRound(ret(memory)), question)
+    skip = {"trace": None, "latency_ms": None, "evidence": None}
+    assert batched.as_dict() | skip == plain.as_dict() | skip
+    # a batch embeds with float noise of ~1e-7: same frames, same scores to 1e-4
+    got = {e.memory_id: e.score for e in batched.evidence}
+    want = {e.memory_id: e.score for e in plain.evidence}
+    assert got.keys() == want.keys()
+    assert all(abs(got[i] - want[i]) < 1e-4 for i in got)
+    # one embedding batch + one search for every text round, one query for every check
+    text_calls = [s for s in batched.trace if s.get("tool") == "search_text_many"]
+    assert len(text_calls) == 1 and text_calls[0]["args"]["queries"][0] == question
+    assert len([s for s in batched.trace if s.get("step") == "corroborate"]) <= 1
+    plain_calls = [s["tool"] for s in plain.trace if s.get("tool")]
+    assert batched_ret.calls <= len(plain_calls) - plain_calls.count("search_text") + 1
+
+
+def test_an_absent_object_costs_one_search(memory):
+    r = ret(memory)
+    res = answer_question(r, "Is there a tractor?")
+    assert res.yes_no is False and res.rounds == 3
+    assert r.calls == 1  # three rephrasings, one Milvus call
+    rounds = [s for s in res.trace if s.get("tool") == "search_text"]
+    assert len(rounds) == 3 and all(s["prefetched"] for s in rounds)

@@ -77,7 +77,7 @@ def test_transformers_backend_local(memory, smollm2_backend):  # noqa: F811
     retriever = MemoryRetriever(memory.store, memory.embedder)
     res = answer_question(
         retriever, "Which drone saw the statue?", backend="transformers", llm=smollm2_backend,
-        max_rounds=1, timeout_s=900, llm_max_tokens=96,
+        max_rounds=1, timeout_s=900, llm_max_tokens=48, max_attempts=1,
     )  # fmt: skip
     body = {**res.as_dict(), "evidence": [e.as_dict() for e in res.evidence]}
     _check_wiring(body, set(memory.ids))
