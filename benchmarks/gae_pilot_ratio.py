@@ -1,13 +1,14 @@
 """Pilot ratio study (paper Fig. 15): how small may the pilot be before GAE's ranking breaks?
 
-Town04 scenario: M0 = the scenario's initial memory UAVs, the other UAVs are candidates. The
-reference is the full-data QoM (every candidate frame is a pilot). For ρ ∈ {1, 2, 5, 10, 20} %
-and random (``--seeds`` draws) vs key-frame sampling, reported: Spearman correlation of the
-candidates' QoM with the full-data QoM ranking, and the downstream QA regret (best downstream
-accuracy of M_k ∪ M0 over k, minus that of GAE's pick), in points. A ratio is *reliable* when
-mean Spearman ≥ 0.8 and mean regret ≤ 5 points; the smallest reliable ratio is printed.
+Town04 scenario (``--scenarios`` independent runs): M0 = the run's initial memory UAVs, the
+other UAVs are candidates. The reference is the full-data QoM (every candidate frame is a
+pilot). For ρ ∈ {1, 2, 5, 10, 20} % and random (``--seeds`` draws) vs key-frame sampling,
+reported: Spearman correlation of the candidates' QoM with the full-data QoM ranking, and the
+downstream QA regret (best downstream accuracy of M_k ∪ M0 over k, minus that of GAE's pick),
+in points. A ratio is *reliable* when mean Spearman ≥ 0.8 and mean regret ≤ 5 points; the
+smallest reliable ratio is printed.
 
-    python benchmarks/gae_pilot_ratio.py [--frames 300] [--seeds 3] [--questions 10]
+    python -m benchmarks.gae_pilot_ratio [--scenarios 2] [--frames 1050] [--seeds 5]
 """
 
 from __future__ import annotations
@@ -45,94 +46,120 @@ def spearman(a: list[float], b: list[float]) -> float:
     return 0.0 if math.isnan(r) else r
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=300, help="frames per UAV")
-    ap.add_argument("--seeds", type=int, default=3, help="random-sampling draws per ratio")
-    ap.add_argument("--questions", type=int, default=10, help="L_k")
-    ap.add_argument("--scenario-seed", type=int, default=0)
-    args = ap.parse_args()
-    console = Console()
+def run_scenario(args: argparse.Namespace, scenario_seed: int, prog: Progress) -> dict:
+    """One simulation run: a fresh stack, the full-data reference exam and every pilot setting."""
     from services.simulator.generate import generate_scenario
 
-    sc = generate_scenario("town04", seed=args.scenario_seed, frames_per_uav=args.frames)
+    sc = generate_scenario("town04", seed=scenario_seed, frames_per_uav=args.frames)
     m0 = list(sc.manifest.initial_memory_uavs)
     cands = [u.id for u in sc.uavs if u.id not in m0]
-    t0 = time.perf_counter()
     stack = start_stack()
     runs: list[dict] = []
+    tag = f"[{scenario_seed}] "
     try:
-        with Progress(console=console) as prog:
-            ingest(
+        ingest(
+            stack,
+            [f for f in sc.frames if f.uav_id in m0],
+            target="global",
+            round_id=0,
+            progress=prog,
+            label=tag + "M0",
+        )
+        cand_frames = [f for f in sc.frames if f.uav_id in cands]
+        ingest(
+            stack,
+            cand_frames,
+            target="global",
+            round_id=1,
+            progress=prog,
+            label=tag + "M_k (global, round 1)",
+        )
+        ingest(
+            stack,
+            cand_frames,
+            target="candidate",
+            round_id=1,
+            progress=prog,
+            label=tag + "candidates",
+        )
+        down = {u: downstream_accuracy(stack, sc.questions, [*m0, u]) for u in cands}
+        best = max(down.values())
+        plan = [("full", 1.0, 0)]
+        for rho in RATIOS:
+            plan += [("random", rho, s) for s in range(args.seeds)]
+            plan.append(("keyframe", rho, 0))
+        task = prog.add_task(tag + "exams", total=len(plan))
+        full_qom: list[float] = []
+        for sampling, rho, seed in plan:
+            summary = run_one_exam(
                 stack,
-                [f for f in sc.frames if f.uav_id in m0],
-                target="global",
-                round_id=0,
-                progress=prog,
-                label="M0",
-            )
-            cand_frames = [f for f in sc.frames if f.uav_id in cands]
-            ingest(
-                stack,
-                cand_frames,
-                target="global",
                 round_id=1,
-                progress=prog,
-                label="M_k (global, round 1)",
+                uav_ids=cands,
+                questions_per_uav=args.questions,
+                pilot_ratio=rho,
+                seed=seed,
+                sampling="keyframe" if sampling == "keyframe" else "random",
             )
-            ingest(
-                stack,
-                cand_frames,
-                target="candidate",
-                round_id=1,
-                progress=prog,
-                label="candidates",
+            qom = [next(x["qom"] for x in summary["uavs"] if x["uav_id"] == u) for u in cands]
+            if sampling == "full":
+                full_qom = qom
+            pick = max(range(len(cands)), key=lambda i: (qom[i], -i))
+            runs.append(
+                {
+                    "scenario_seed": scenario_seed,
+                    "sampling": sampling,
+                    "ratio": rho,
+                    "seed": seed,
+                    "qom": qom,
+                    "spearman": spearman(qom, full_qom),
+                    "pick": cands[pick],
+                    "regret_points": 100.0 * (best - down[cands[pick]]),
+                    "pilot_bits": summary["overheads"]["pilot_bits"],
+                }
             )
-            task = prog.add_task("downstream QA", total=len(cands))
-            down = {}
-            for u in cands:
-                down[u] = downstream_accuracy(stack, sc.questions, [*m0, u])
-                prog.advance(task)
-            best = max(down.values())
-            plan = [("full", 1.0, 0)]
-            for rho in RATIOS:
-                plan += [("random", rho, s) for s in range(args.seeds)]
-                plan.append(("keyframe", rho, 0))
-            task = prog.add_task("exams", total=len(plan))
-            full_qom: list[float] = []
-            for sampling, rho, seed in plan:
-                summary = run_one_exam(
-                    stack,
-                    round_id=1,
-                    uav_ids=cands,
-                    questions_per_uav=args.questions,
-                    pilot_ratio=rho,
-                    seed=seed,
-                    sampling="keyframe" if sampling == "keyframe" else "random",
-                )
-                qom = [next(x["qom"] for x in summary["uavs"] if x["uav_id"] == u) for u in cands]
-                if sampling == "full":
-                    full_qom = qom
-                pick = max(range(len(cands)), key=lambda i: (qom[i], -i))
-                runs.append(
-                    {
-                        "sampling": sampling,
-                        "ratio": rho,
-                        "seed": seed,
-                        "qom": qom,
-                        "spearman": spearman(qom, full_qom),
-                        "pick": cands[pick],
-                        "regret_points": 100.0 * (best - down[cands[pick]]),
-                        "pilot_bits": summary["overheads"]["pilot_bits"],
-                    }
-                )
-                prog.advance(task)
+            prog.advance(task)
     finally:
         stack.close()
+    return {
+        "scenario_seed": scenario_seed,
+        "m0": m0,
+        "candidates": cands,
+        "downstream": down,
+        "runs": runs,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenarios", type=int, default=2, help="independent simulation runs")
+    ap.add_argument("--frames", type=int, default=1050, help="frames per UAV")
+    ap.add_argument("--seeds", type=int, default=5, help="random-sampling draws per ratio")
+    ap.add_argument("--questions", type=int, default=10, help="L_k")
+    ap.add_argument("--scenario-seed", type=int, default=0, help="seed of the first run")
+    args = ap.parse_args()
+    console = Console()
+    t0 = time.perf_counter()
+    with Progress(console=console) as prog:
+        scen = [run_scenario(args, args.scenario_seed + i, prog) for i in range(args.scenarios)]
+    report(console, vars(args), scen, time.perf_counter() - t0)
+
+
+def report(console: Console, args: dict, scen: list[dict], total: float) -> None:
+    """Print the table and write ``gae_pilot_ratio.{json,md,png}`` for the runs ``scen``.
+
+    Runs are independent and deterministic, so runs made in separate invocations (one
+    ``--scenario-seed`` each) can be reported together: the result equals one ``--scenarios``
+    invocation over the same seeds.
+    """
+    runs = [r for sc in scen for r in sc["runs"]]
+    n_runs = len(scen)
+    m0 = scen[0]["m0"]
+    cands = scen[0]["candidates"]
+    down = scen[0]["downstream"]
 
     table = Table(
-        title=f"Pilot ratio study (town04, M0 = {', '.join(m0)}, "
-        f"{len(cands)} candidates, L_k = {args.questions})"
+        title=f"Pilot ratio study (town04, {n_runs} runs, {len(cands)} candidates each, "
+        f"L_k = {args['questions']}, {args['frames']} frames per UAV)"
     )
     for col in ("sampling", "ρ", "Spearman", "regret (points)", "reliable"):
         table.add_column(col)
@@ -157,25 +184,64 @@ def main() -> None:
             )
             table.add_row(sampling, f"{rho:.0%}", f"{sp:.2f}", f"{rg:.1f}", "yes" if ok else "no")
     console.print(table)
-    full = next(r for r in runs if r["sampling"] == "full")
-    console.print(
-        f"full-data pick {full['pick']} (regret {full['regret_points']:.1f} points); downstream "
-        + ", ".join(f"{u} {down[u]:.0%}" for u in cands)
-    )
+    for sc in scen:
+        full = next(r for r in sc["runs"] if r["sampling"] == "full")
+        console.print(
+            f"run {sc['scenario_seed']}: full-data QoM "
+            + ", ".join(f"{u} {q:.2f}" for u, q in zip(sc["candidates"], full["qom"], strict=True))
+            + f"; pick {full['pick']} (regret {full['regret_points']:.1f} points); downstream "
+            + ", ".join(f"{u} {a:.0%}" for u, a in sc["downstream"].items())
+        )
     for s, rho in smallest.items():
         console.print(f"smallest reliable ratio ({s}): {f'{rho:.0%}' if rho else 'none'}")
-    console.print(f"total {time.perf_counter() - t0:.0f} s; load average {load_average()}")
+    console.print(f"total {total:.0f} s; load average {load_average()}")
+    full_regret = [
+        next(r for r in sc["runs"] if r["sampling"] == "full")["regret_points"] for sc in scen
+    ]
+    md = [
+        "# Pilot ratio study (paper Fig. 15) on the simulator",
+        "",
+        f"town04, {n_runs} runs (seeds {', '.join(str(sc['scenario_seed']) for sc in scen)}) × "
+        f"{len(cands)} candidates, L_k = {args['questions']}, {args['frames']} frames per UAV, "
+        f"{args['seeds']} random draws per ratio; reliable = mean "
+        f"Spearman ≥ {SPEARMAN_MIN} with the full-data QoM ranking and mean regret ≤ "
+        f"{REGRET_MAX_POINTS:.0f} points. Full-data pick's own regret: "
+        + ", ".join(f"{g:.1f}" for g in full_regret)
+        + f" points. {total:.0f} s, load average {load_average()}.",
+        "",
+        "| sampling | ρ | Spearman | regret (points) | reliable |",
+        "|---|---|---|---|---|",
+        *(
+            f"| {r['sampling']} | {r['ratio']:.0%} | {r['spearman']:.2f} | "
+            f"{r['regret_points']:.1f} | {'yes' if r['reliable'] else 'no'} |"
+            for r in summary_rows
+        ),
+        "",
+        *(
+            f"Smallest reliable ratio ({k}): {f'{v:.0%}' if v else 'none'}."
+            for k, v in smallest.items()
+        ),
+        "",
+    ]
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "gae_pilot_ratio.md").write_text("\n".join(md))
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "gae_pilot_ratio.json").write_text(
         json.dumps(
             {
-                "args": vars(args),
+                "args": args,
                 "m0": m0,
                 "candidates": cands,
                 "downstream": down,
+                "scenarios": [
+                    {k: sc[k] for k in ("scenario_seed", "m0", "candidates", "downstream")}
+                    for sc in scen
+                ],
                 "runs": runs,
                 "summary": summary_rows,
                 "smallest_reliable": smallest,
+                "full_data_regret_points": full_regret,
+                "total_s": total,
                 "load_average": load_average(),
             },
             indent=2,

@@ -6,6 +6,8 @@ merged later are invisible to it. It may not guess: an answer with no supporting
 *unanswered* (a knowledge gap of M0, so it counts towards Score_k). A model reply that stays
 malformed after the agent's own repair attempts is an *invalid run*: it is retried up to a cap and,
 if still invalid, recorded as invalid and left out of L_k — never scored as incorrect.
+Each valid answer keeps where, when and by whom its supporting frames were taken (as stored in
+the memory) so :func:`services.gae.scoring.judge_exam` can judge it by content.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from typing import Any
 
 from services.errors import AppError, BackendUnavailable
 from services.gae.examiner import ExamQuestion
-from services.gae.scoring import QuestionRecord, judge
+from services.gae.scoring import CORRECT_VERDICTS, QuestionRecord, judge_exam
 
 AnswerFn = Callable[[str], Any]  # question text -> services.qa.agent.AgentResult
 
@@ -57,8 +59,41 @@ def outcome_from_agent(result: Any) -> RunOutcome:
         "uav_ids": list(getattr(result, "uav_ids", []) or []),
         "time": getattr(result, "time", None),
         "text": getattr(result, "answer", ""),
+        "match": _match_grade(trace),
+        "support": _support(result, evidence),
     }
     return RunOutcome(answer=answer, evidence=evidence, rounds=rounds)
+
+
+def _match_grade(trace: Sequence[Any]) -> str | None:
+    """How well the evidence named the asked entity ("strong" / "weak"), when the agent says."""
+    for step in reversed(trace):
+        if isinstance(step, dict) and step.get("step") == "answer":
+            return step.get("match")
+    return None
+
+
+def _support(result: Any, ids: Sequence[int]) -> list[dict[str, Any]]:
+    """Where, when and by whom the supporting frames were taken (from the memory, not the model).
+
+    The judge needs them to tell "M0 knows this thing at this place" from "M0 knows another
+    one" without trusting a position or time the answering model wrote.
+    """
+    wanted = set(ids)
+    out = []
+    for ev in getattr(result, "evidence", None) or []:
+        mid = getattr(ev, "memory_id", None)
+        if mid in wanted:
+            pose = getattr(ev, "pose", (0.0, 0.0))
+            out.append(
+                {
+                    "id": int(mid),
+                    "uav_id": str(getattr(ev, "uav_id", "")),
+                    "xy": [float(pose[0]), float(pose[1])],
+                    "time": float(getattr(ev, "time", 0.0)),
+                }
+            )
+    return out
 
 
 def answer_one(
@@ -95,7 +130,10 @@ def answer_one(
         rec.evidence = outcome.evidence
         rec.answer = outcome.answer
         rec.answered = outcome.answer is not None
-        rec.correct = rec.answered and judge(question.qtype, question.expected, outcome.answer)
+        rec.verdict = judge_exam(question.qtype, question.expected, outcome.answer)
+        rec.correct = rec.verdict in CORRECT_VERDICTS
+        if rec.answer is not None:
+            rec.answer["verdict"] = rec.verdict
         break
     else:
         rec.invalid = True

@@ -5,11 +5,21 @@ with its colour, the UAV's position from the frame pose, the capture time, the U
 fills the benchmark's question patterns (presence, location, attribution, time). Every pair
 cites the pilot frame it rests on. The LLM examiner asks a model for the same JSON through the
 LLM backend interface and keeps only pairs that cite a real pilot frame. Neither sees simulator
-ground truth: only what the candidate uploaded.
+ground truth, nor M0: only what the candidate uploaded.
+
+What the exam spends its L_k questions on decides what QoM_k measures. Things in the scene
+(vehicles, people, objects, events) are what differ between memories of one town; places and
+structures (the lexicon's ``landmark`` category: roads, buildings, parking lots) are the backdrop
+every flight over it shows, and an extended place has no single position, time or observer to
+ask about. So things come first, each asked up to every question type, the best corroborated
+first; places only get a presence question, and only once the things are exhausted.
+"Verified facts" (§III-A): a sighting that the neighbouring pilot frames contradict is a
+caption error, not a fact.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -19,17 +29,19 @@ import numpy as np
 from services.gae.pilots import CandidateFrame
 
 QUESTION_TYPES = ("yes_no", "where", "which", "when")
-# Generic words and scenery every frame shows: facts about them rarely tell memories apart.
-_GENERIC = frozenset({"vehicle", "person", "landmark", "event", "object"})
-_BACKGROUND = frozenset(
-    {"road", "building", "tree", "park", "intersection", "residential building", "house"}
-)
+PLACE_CATEGORY = "landmark"  # the lexicon's category of places and structures
 WHEN_TOLERANCE_S = 5.0
+NEIGHBOUR_FRAMES = 2  # consecutive frames a real thing stays in view for ...
+NEIGHBOUR_RADIUS_M = 10.0  # ... when the camera moved this little (one scene, not a sparse capture)
 
 
 @dataclass(frozen=True)
 class Fact:
-    """A grounded observation: ``label`` (with ``colour``) seen by ``uav_id`` at time/position."""
+    """A grounded observation: ``label`` (with ``colour``) seen by ``uav_id`` at time/position.
+
+    ``place`` marks scenery (a road, a parking lot); ``mentions`` is how many pilot frames
+    name the fact (its first sighting grounds it).
+    """
 
     label: str
     colour: str | None
@@ -37,7 +49,8 @@ class Fact:
     frame_id: int
     time: float
     xy: tuple[float, float]
-    background: bool = False
+    place: bool = False
+    mentions: int = 1
 
     @property
     def name(self) -> str:
@@ -46,7 +59,11 @@ class Fact:
 
 @dataclass(frozen=True)
 class ExamQuestion:
-    """One question–answer pair; ``expected`` follows the simulator's ``questions.jsonl`` shape."""
+    """One question–answer pair; ``expected`` follows the simulator's ``questions.jsonl`` shape.
+
+    Every ``expected`` also carries the fact's ``position``: which/when answers are judged by
+    the content (the thing at that place), not only by the observer's id or the capture time.
+    """
 
     uav_id: str
     position: int
@@ -69,18 +86,70 @@ class ExamQuestion:
         }
 
 
+def _things_in(caption: str, lex: Any) -> list[Any]:
+    """The non-negated, specific mentions of a caption (generic words are not facts)."""
+    return [
+        m
+        for m in lex.mentions(caption or "")
+        if not m.negated and m.entity.label != m.entity.category
+    ]
+
+
+Sightings = dict[tuple[str, int], list[tuple[CandidateFrame, list[Any]]]]
+
+
+def _contradicted(mention: Any, frame: CandidateFrame, by_slot: Sightings) -> bool:
+    """A sighting whose neighbouring pilot frames exist and all fail to name it.
+
+    Neighbours: same UAV, within ``NEIGHBOUR_FRAMES`` frames and ``NEIGHBOUR_RADIUS_M`` of its
+    pose. A real thing stays in view for several consecutive frames; a caption error
+    (hallucination, wrong colour) is a lone frame. Sparse pilots, with no frame that close,
+    cannot contradict a sighting, so it stands.
+    """
+    from services.qa.lexicon import matches
+
+    near = [
+        ms
+        for d in range(-NEIGHBOUR_FRAMES, NEIGHBOUR_FRAMES + 1)
+        for f, ms in by_slot.get((frame.uav_id, frame.index + d), [])
+        if f.frame_id != frame.frame_id
+        and math.hypot(f.pose[0] - frame.pose[0], f.pose[1] - frame.pose[1]) <= NEIGHBOUR_RADIUS_M
+    ]
+    if not near:
+        return False
+    return not any(
+        matches(mention.entity, mention.colour, m) == "strong" for ms in near for m in ms
+    )
+
+
 def extract_facts(pilots: Sequence[CandidateFrame]) -> list[Fact]:
-    """Distinct (label, colour) facts in flight order; the first sighting grounds each."""
+    """Distinct (label, colour) facts: things before places, best corroborated first.
+
+    The first sighting in flight order that its neighbouring pilot frames do not contradict
+    grounds each fact; ``mentions`` counts those sightings, so with dense pilots a thing seen
+    in many frames comes before a lone one, and a lone caption error is dropped. Generic words
+    ("a vehicle", "people": an entity whose label is its own category) and negated mentions are
+    not facts.
+    """
     from services.qa.lexicon import default_lexicon
 
     lex = default_lexicon()
+    ordered = [
+        (p, _things_in(p.caption, lex)) for p in sorted(pilots, key=lambda f: (f.index, f.frame_id))
+    ]
+    by_slot: Sightings = {}
+    for p, ms in ordered:
+        by_slot.setdefault((p.uav_id, p.index), []).append((p, ms))
     seen: dict[tuple[str, str | None], Fact] = {}
-    for p in sorted(pilots, key=lambda f: (f.index, f.frame_id)):
-        for m in lex.mentions(p.caption or ""):
-            if m.negated or m.entity.label in _GENERIC:
-                continue
+    for p, mentions in ordered:
+        in_frame: set[tuple[str, str | None]] = set()
+        for m in mentions:
             key = (m.entity.label, m.colour)
+            if key in in_frame or _contradicted(m, p, by_slot):
+                continue
+            in_frame.add(key)
             if key in seen:
+                seen[key] = replace(seen[key], mentions=seen[key].mentions + 1)
                 continue
             seen[key] = Fact(
                 label=m.entity.label,
@@ -89,24 +158,26 @@ def extract_facts(pilots: Sequence[CandidateFrame]) -> list[Fact]:
                 frame_id=p.frame_id,
                 time=float(p.time),
                 xy=(float(p.pose[0]), float(p.pose[1])),
-                background=m.entity.label in _BACKGROUND,
+                place=m.entity.category == PLACE_CATEGORY,
             )
-    facts = list(seen.values())
-    # Foreground facts first (they are what makes a memory worth uploading), stable otherwise.
-    return [f for f in facts if not f.background] + [f for f in facts if f.background]
+    order = {k: i for i, k in enumerate(seen)}  # flight order of first sighting
+    return sorted(seen.values(), key=lambda f: (f.place, -f.mentions, order[(f.label, f.colour)]))
 
 
 def question_for(fact: Fact, qtype: str, *, position: int) -> ExamQuestion:
     name = fact.name
+    where = [fact.xy[0], fact.xy[1]]
     if qtype == "yes_no":
-        text, expected = f"Is there a {name}?", {"yes_no": True}
+        text, expected = f"Is there a {name}?", {"yes_no": True, "position": where}
     elif qtype == "where":
-        text, expected = f"Where is the {name}?", {"position": [fact.xy[0], fact.xy[1]]}
+        text, expected = f"Where is the {name}?", {"position": where}
     elif qtype == "which":
-        text, expected = f"Which UAV sees the {name}?", {"uav_ids": [fact.uav_id]}
+        text = f"Which UAV sees the {name}?"
+        expected = {"uav_ids": [fact.uav_id], "position": where}
     elif qtype == "when":
         window = [fact.time - WHEN_TOLERANCE_S, fact.time + WHEN_TOLERANCE_S]
-        text, expected = f"When was the {name} seen?", {"time_windows": [window]}
+        text = f"When was the {name} seen?"
+        expected = {"time_windows": [window], "position": where}
     else:
         raise ValueError(f"unknown question type {qtype!r}")
     return ExamQuestion(
@@ -128,31 +199,31 @@ def extractive_exam(
     seed: int = 0,
     qtypes: Sequence[str] = QUESTION_TYPES,
 ) -> list[ExamQuestion]:
-    """L_k questions: each fact gets a seeded question type, facts then reused with the next type.
+    """L_k questions: every thing gets a seeded question type, things are then reused with the
+    next type (at most once per type); places (scenery) get one presence question each after
+    that.
 
-    Background facts (scenery) only yield a presence question.
-
-    Fewer than ``n_questions`` come back only when the pilots state no fact at all (or fewer
-    distinct (fact, type) pairs than asked).
+    Fewer than ``n_questions`` come back only when the pilots state fewer distinct
+    (fact, type) pairs than asked.
     """
     facts = extract_facts(pilots)
     if not facts or n_questions <= 0:
         return []
     rng = np.random.default_rng(seed)
     offsets = rng.integers(0, len(qtypes), size=len(facts))
+    things = [(i, f) for i, f in enumerate(facts) if not f.place]
     out: list[ExamQuestion] = []
     for rep in range(len(qtypes)):
-        for i, fact in enumerate(facts):
+        for i, fact in things:
             if len(out) == n_questions:
                 return out
             qtype = qtypes[(int(offsets[i]) + rep) % len(qtypes)]
-            if fact.background:
-                # scenery (a road, a tree) has no single position, time or observer: only its
-                # presence is a grounded fact
-                if rep > 0:
-                    continue
-                qtype = "yes_no"
             out.append(question_for(fact, qtype, position=len(out)))
+    presence = "yes_no" if "yes_no" in qtypes else qtypes[0]
+    for fact in (f for f in facts if f.place):
+        if len(out) == n_questions:
+            break
+        out.append(question_for(fact, presence, position=len(out)))
     return out
 
 

@@ -57,7 +57,28 @@ class ExamCreate(BaseModel):
     Give ``questions_per_uav`` (L_k) *or* ``total_questions`` (L, split as L_k ≈ L·η_k).
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "round_id": 1,
+                    "uav_ids": ["uav-01", "uav-02", "uav-03"],
+                    "questions_per_uav": 10,
+                    "pilot_ratio": 0.1,
+                    "sampling": "keyframe",
+                    "seed": 7,
+                },
+                {
+                    "round_id": 2,
+                    "uav_ids": ["uav-01", "uav-02"],
+                    "total_questions": 40,
+                    "eta_prior": {"uav-01": 0.7, "uav-02": 0.3},
+                    "memory_version": 1,
+                },
+            ]
+        },
+    )
 
     round_id: int = Field(ge=1, description="The collection round whose pilots write the exam.")
     uav_ids: list[str] = Field(min_length=1, max_length=MAX_EXAM_UAVS)

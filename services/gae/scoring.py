@@ -1,18 +1,39 @@
-"""Score_k and QoM_k (eq. qom-definition) from per-question records.
+"""Score_k and QoM_k (eq. qom-definition) from per-question records, and the exam's judge.
 
 A question counts against M0 (adds to Score_k) when M0's answer is wrong *or* missing: an
 unanswered question is a knowledge gap. An invalid run (malformed model output after every
 retry) is neither: it is counted apart and left out of L_k, so formatting failures cannot
 bias QoM_k.
+
+The judge asks whether M0 knows the *content* of a question, not whether it can recite the
+candidate's own metadata. "Which UAV sees the black car?" has the candidate's id as its key,
+which M0 can never name unless it already holds that UAV's memory: judged by the key alone,
+every new UAV fails every such question whatever it saw. So each answer gets a verdict:
+
+- ``matches``: it agrees with the candidate's key (shared judge: presence, x–y within 50 m,
+  a true observer, a time in the sighting window), or M0's own supporting evidence shows the
+  thing within 50 m of where the candidate saw it (M0 knows it, from another observer, at
+  another time, or from a pose a little farther off);
+- ``other_instance``: M0's evidence shows the described thing (strongly matched: right colour)
+  somewhere else, and the answer is consistent with that evidence. The question names the thing
+  only by its description, so M0 answered it as asked: it knows that such a thing exists and
+  where. A further instance of something M0 knows is not the knowledge gap the exam measures;
+- ``wrong``: an answer that contradicts the key and is not backed by a strong sighting
+  (e.g. only a colourless "car" for "the black car", or a position off M0's own evidence);
+- ``unanswered``: no answer with evidence.
+
+``matches`` and ``other_instance`` count as correct.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 WHEN_TOLERANCE_S = 0.0  # the examiner's windows already carry its tolerance
+CORRECT_VERDICTS = frozenset({"matches", "other_instance"})
 
 
 @dataclass
@@ -33,6 +54,7 @@ class QuestionRecord:
     invalid_runs: int = 0
     rounds: int = 0
     latency_s: float = 0.0
+    verdict: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -48,6 +70,51 @@ def judge(qtype: str, expected: dict[str, Any], answer: dict[str, Any] | None) -
     from services.qa.scoring import judge as shared_judge
 
     return bool(shared_judge(qtype, expected, answer, when_tolerance_s=WHEN_TOLERANCE_S))
+
+
+def _near(xy: Sequence[float] | None, point: Sequence[float] | None, radius_m: float) -> bool:
+    if xy is None or point is None or len(xy) < 2 or len(point) < 2:
+        return False
+    d = math.hypot(float(xy[0]) - float(point[0]), float(xy[1]) - float(point[1]))
+    return math.isfinite(d) and d <= radius_m
+
+
+def judge_exam(qtype: str, expected: dict[str, Any], answer: dict[str, Any] | None) -> str:
+    """The verdict on M0's answer (see the module docstring): ``matches``, ``other_instance``,
+    ``wrong`` or ``unanswered``.
+
+    ``answer`` is the examinee's answer dict; its ``support`` lists the supporting frames as the
+    memory stored them (``xy``, ``time``, ``uav_id``) and ``match`` the agent's match grade.
+    """
+    from services.qa.scoring import WHERE_RADIUS_M
+
+    if not answer:
+        return "unanswered"
+    if judge(qtype, expected, answer):
+        return "matches"
+    if qtype == "yes_no" or answer.get("match") == "weak":
+        return "wrong"
+    support = [s for s in answer.get("support") or [] if isinstance(s, dict)]
+    if not support:
+        return "wrong"
+    place = expected.get("position")
+    if any(_near(s.get("xy"), place, WHERE_RADIUS_M) for s in support):
+        return "matches"  # M0's own sighting is where the candidate saw it
+    # another sighting of the described thing: the answer must agree with M0's own evidence
+    if qtype == "where":
+        pos = answer.get("position")
+        consistent = any(_near(pos, s.get("xy"), WHERE_RADIUS_M) for s in support)
+    elif qtype == "which":
+        named = set(answer.get("uav_ids") or ())
+        consistent = bool(named) and named <= {s.get("uav_id") for s in support}
+    elif qtype == "when":
+        t = answer.get("time")
+        consistent = t is not None and any(
+            abs(float(t) - float(s.get("time", math.inf))) <= 1e-6 for s in support
+        )
+    else:
+        consistent = False
+    return "other_instance" if consistent else "wrong"
 
 
 @dataclass(frozen=True)

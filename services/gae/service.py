@@ -37,7 +37,7 @@ from services.jobs import service as jobs
 from services.jobs.service import utcnow
 
 JOB_KIND = "gae_exam"
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: content-judged verdicts, things-first examiner
 ProgressFn = Callable[[int, int], None]
 
 
@@ -266,6 +266,9 @@ def _as_record(row: ExamRecord) -> QuestionRecord:
         invalid_runs=row.invalid_runs,
         rounds=row.rounds,
         latency_s=row.latency_s,
+        verdict=None
+        if row.invalid
+        else ((row.answer or {}).get("verdict") if row.answered else "unanswered"),
     )
 
 

@@ -32,7 +32,7 @@ def test_novel_memory_scores_higher_and_rerun_is_idempotent(world: World) -> Non
     summary = _run(world, exam_id)
     by = {u["uav_id"]: u for u in summary["uavs"]}
     assert by["uav-a"]["questions"] == 4 and by["uav-b"]["questions"] == 4
-    # M0 already holds uav-a's street (bar the "which UAV" questions) but none of uav-b's objects
+    # M0 already holds uav-a's street (bar lone sightings its agent does not trust), none of uav-b's
     assert by["uav-b"]["qom"] == 1.0
     assert by["uav-a"]["qom"] < by["uav-b"]["qom"]
     assert by["uav-b"]["pilot_bits"] == 4 * 8_000_000
