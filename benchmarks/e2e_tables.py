@@ -22,11 +22,28 @@ def main() -> None:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=None)
+    p.add_argument("--town05-seeds", type=int, default=None, help="default: --seeds")
+    p.add_argument("--first-seed", type=int, default=0, help="extend a run: seeds start here")
+    p.add_argument(
+        "--merge", type=Path, nargs="+", default=None, help="e2e_results.json files to combine"
+    )
     p.add_argument("--quick", action="store_true")
     p.add_argument("--table", action="append", default=None)
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     a = p.parse_args()
-    result = run(a.out, Config.make(seeds=a.seeds, quick=a.quick, tables=a.table))
+    if a.merge:
+        from services.benchmark.tables import merge
+
+        print(merge(a.out, a.merge)["markdown"])
+        return
+    config = Config.make(
+        seeds=a.seeds,
+        quick=a.quick,
+        tables=a.table,
+        town05_seeds=a.town05_seeds,
+        first_seed=a.first_seed,
+    )
+    result = run(a.out, config, say=lambda m: print(m, flush=True))
     print(result["markdown"])
 
 

@@ -20,6 +20,9 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option(help="Where tables and PNGs go.")] = Path(
             "benchmarks/results"
         ),
+        town05_seeds: Annotated[
+            int | None, typer.Option(min=1, help="Seeds for Tables V/VI (default: --seeds).")
+        ] = None,
         table: Annotated[
             list[str] | None,
             typer.Option(help="Subset: III, V, VI, 8, 10 (repeatable; default all)."),
@@ -33,7 +36,7 @@ def register(app: typer.Typer) -> None:
         from services.benchmark.tables import Config, run
 
         console = Console()
-        config = Config.make(seeds=seeds, quick=quick, tables=table)
+        config = Config.make(seeds=seeds, quick=quick, tables=table, town05_seeds=town05_seeds)
         with console.status("benchmark running…") as status:
             result = run(out, config, say=lambda m: (console.log(m), status.update(m)))
         console.print(Markdown(result["markdown"]))

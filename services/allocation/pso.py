@@ -226,24 +226,59 @@ def swap_polish(
     return mask, power_w, swaps
 
 
-def pso(instance: Instance, *, polish: bool = True, **options: Any) -> Decision:
-    """PSO decision: relaxed iterations, exact-checked rounding, minimal powers of the set."""
+def fill_leftover(
+    instance: Instance, mask: FloatArray, power_w: FloatArray
+) -> tuple[FloatArray, FloatArray, int]:
+    """Spend power the optimum leaves unused on zero-weight UAVs; returns how many were added.
+
+    P1's optimum is not unique when some UAVs have η·QoM = 0: adding such a UAV leaves Σw
+    unchanged. A QoM of 0 from a 1 % pilot exam says "no gap found", not "no gap", so among
+    the optimal sets we take one that also uploads as much memory as the budget still allows:
+    zero-weight UAVs by η (the query prior) descending, then by the power they need alone
+    (cheapest first), each added only if the exact test keeps the set feasible. Positive-weight
+    choices are never changed, so the objective is exactly that of the optimum found.
+    """
+    w = instance.weights
+    zero = np.flatnonzero((w <= 0) & ~mask & single_feasible(instance))
+    if zero.size == 0:
+        return mask, power_w, 0
+    need_w = instance.gamma[zero] * instance.noise_power_w / instance.direct_gain[zero]
+    order = zero[np.lexsort((need_w, -instance.eta[zero]))]
+    mask = mask.copy()
+    added = 0
+    for u in order:
+        mask[u] = True
+        p = min_power(instance, mask)
+        if p is None:
+            mask[u] = False
+        else:
+            power_w, added = p, added + 1
+    return mask, power_w, added
+
+
+def pso(instance: Instance, *, polish: bool = True, fill: bool = True, **options: Any) -> Decision:
+    """PSO decision: relaxed iterations, exact-checked rounding, minimal powers of the set.
+
+    ``fill`` (default) then adds zero-weight UAVs on the leftover budget (`fill_leftover`).
+    """
     x, p_relaxed_w, diag = relaxed_pso(instance, **options)
     mask, power_w = round_relaxed(instance, x)
     if polish:
         mask, power_w, diag["swaps"] = swap_polish(instance, mask, power_w)
+    if fill:
+        mask, power_w, diag["filled"] = fill_leftover(instance, mask, power_w)
     diag["zero_one_residual"] = float(np.sum(x * (1 - x)))
     diag["relaxed_power_w"] = p_relaxed_w.tolist()
     diag["rounded_changed"] = int(np.sum(mask != (x >= 0.5)))
     return make_decision(instance, mask, power_w, x=x, diagnostics=diag)
 
 
-_PSO_OPTIONS = {"beta", "max_iter", "tol", "x0", "drop_below", "polish"}
+_PSO_OPTIONS = {"beta", "max_iter", "tol", "x0", "drop_below", "polish", "fill"}
 
 
 @register("pso")
 def solve_pso(instance: Instance, options: Options) -> Decision:
-    """Registry entry; options: beta (> 0), max_iter, tol, x0, drop_below, polish."""
+    """Registry entry; options: beta (> 0), max_iter, tol, x0, drop_below, polish, fill."""
     from services.errors import InvalidInput
 
     opts = {k: v for k, v in options.items() if k in _PSO_OPTIONS}

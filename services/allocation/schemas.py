@@ -144,6 +144,13 @@ class AllocateRequest(BaseModel):
 class PowerRequest(AllocateRequest):
     """Two-timescale re-allocation: the selected set is fixed, the channel is new."""
 
+    # its own example: the inherited /allocate one lacks the required ``selected``
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [{**EXAMPLE_REQUEST, "selected": ["uav-01", "uav-02"], "mode": "min"}]
+        }
+    )
+
     selected: list[str] = Field(description="UAV ids whose uploads must complete.")
     mode: Literal["min", "max"] = Field(
         default="min", description="min: minimal powers; max: sum-rate-maximising powers."
@@ -151,6 +158,10 @@ class PowerRequest(AllocateRequest):
 
 
 class RegionRequest(AllocateRequest):
+    model_config = ConfigDict(
+        json_schema_extra={"examples": [{**EXAMPLE_REQUEST, "mus": [0.0, 0.25, 0.5, 0.75, 1.0]}]}
+    )
+
     mus: list[Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]] | None = Field(
         default=None, max_length=101, description="μ values (default 0, 0.1, …, 1)."
     )

@@ -202,8 +202,13 @@ def allocate_power(req: PowerRequest, settings: Settings | None = None) -> Alloc
         raise InvalidInput("selected: duplicate UAV ids", details={"field": "selected"})
     mask = np.zeros(instance.k, dtype=bool)
     mask[[index[u] for u in req.selected]] = True
-    keep = mask.copy()
-    dropped: list[str] = []
+    # a member this channel cannot serve even alone (a blocked link) goes first: dropping by
+    # weight alone would empty the whole set when the heaviest member is the blocked one
+    from services.allocation.feasibility import single_feasible
+
+    hopeless = mask & ~single_feasible(instance)
+    keep = mask & ~hopeless
+    dropped: list[str] = [instance.ids[i] for i in np.flatnonzero(hopeless)]
     p = min_power(instance, keep)
     w = instance.weights
     while p is None:

@@ -115,6 +115,8 @@ class Trial:
     ask: Callable[[Sequence[str]], tuple[float, dict[str, float]]]
     close: Callable[[], None]
     timings_s: dict[str, float] = field(default_factory=dict)
+    verdicts: Callable[[Sequence[str]], list[bool]] | None = None
+    exam_records: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
     @property
     def comm(self) -> Any:
@@ -273,6 +275,9 @@ def run_trial(
     with session_scope(engine) as s:
         summary = gae.run_exam(s, store, env.encoder, exam_id=exam_id, settings=settings)
     by_id = {r["uav_id"]: r for r in summary["uavs"]}
+    with session_scope(engine) as s:
+        view = gae.exam_view(s, gae.get_exam(s, exam_id))
+    exam_records = {u["uav_id"]: u.get("records", []) for u in view["uavs"]}
     t["exam"] = time.perf_counter() - t0
     say(f"{preset} seed {seed}: exam done")
 
@@ -289,13 +294,18 @@ def run_trial(
         {"id": q.id, "type": q.type, "question": q.question, "expected": q.expected}
         for q in sc.questions
     ]
-    cache: dict[tuple[str, ...], tuple[float, dict[str, float]]] = {}
+    cache: dict[tuple[str, ...], tuple[float, dict[str, float], list[bool]]] = {}
+
+    def verdicts(uav_ids: Sequence[str]) -> list[bool]:
+        """Per-question correctness of M0 ∪ ``uav_ids`` (in question order)."""
+        ask(uav_ids)
+        return cache[tuple(sorted(set(uav_ids)))][2]
 
     def ask(uav_ids: Sequence[str]) -> tuple[float, dict[str, float]]:
         key = tuple(sorted(set(uav_ids)))
         if key not in cache:
             if not key:
-                acc, per, _ = qa_accuracy(questions, lambda q: {})
+                acc, per, ok = qa_accuracy(questions, lambda q: {})
             else:
 
                 def one(q: dict[str, Any]) -> dict[str, Any]:
@@ -309,9 +319,9 @@ def run_trial(
                         )
                         return r.model_dump()
 
-                acc, per, _ = qa_accuracy(questions, one)
-            cache[key] = (acc, per)
-        return cache[key]
+                acc, per, ok = qa_accuracy(questions, one)
+            cache[key] = (acc, per, ok)
+        return cache[key][0], cache[key][1]
 
     def close() -> None:
         store.drop_collections()
@@ -337,6 +347,8 @@ def run_trial(
         ask=ask,
         close=close,
         timings_s=t,
+        verdicts=verdicts,
+        exam_records=exam_records,
     )
 
 
@@ -389,6 +401,17 @@ def gains_of(h: np.ndarray, receiver: str, noise_power_w: float) -> np.ndarray:
     return effective_gains(h, receiver, noise_power_w)
 
 
+def mean_path_gain(h_series: np.ndarray) -> np.ndarray:
+    """Large-scale gain of each link averaged over the mission, from its channel snapshots.
+
+    The planned trajectories fix distances and blockage before the flight; averaging the
+    per-antenna power over all snapshots (S, K, N) → (K,) gives the statistic the slow
+    timescale selects on, rather than the one instant at take-off (a link blocked at t = 0
+    would otherwise look hopeless for the whole mission and stretch the pilot phase).
+    """
+    return np.mean(np.abs(np.asarray(h_series)) ** 2, axis=(0, 2))
+
+
 def statistical_gains(path_gain: np.ndarray, n_antennas: int) -> np.ndarray:
     """Expected MRC gains from large-scale fading only (the pre-flight channel statistics).
 
@@ -426,6 +449,23 @@ def evaluate_methods(
     return out
 
 
+def _drop_priority(trial: Trial, solver: str) -> dict[str, float]:
+    """What a method gives up first when a snapshot cannot carry its whole set.
+
+    Each method keeps its own notion of value on the fast timescale: MemCen and Greedy the GAE
+    value, SenCen coverage, SemCom dissimilarity to M0, ComCen / FairCen the link itself (the
+    statistical gain, so the weakest link goes first). Only the order matters.
+    """
+    if solver in ("sencen",):
+        return {u: trial.coverage_m2[u] for u in trial.ids}
+    if solver in ("semcom",):
+        return {u: 1.0 - trial.similarity[u] for u in trial.ids}
+    if solver in ("comcen", "faircen"):
+        ch = trial.scenario.channels
+        return {u: float(np.asarray(ch.path_gain)[ch.uav_ids.index(u)]) for u in trial.ids}
+    return {u: trial.eta[u] * trial.qoms[u] for u in trial.ids}
+
+
 def two_timescale(
     trial: Trial,
     *,
@@ -434,8 +474,14 @@ def two_timescale(
 ) -> list[MethodResult]:
     """Select from channel statistics, then re-allocate power on every channel snapshot.
 
-    Delivered bits integrate each snapshot's rate until the next one (the last holds until the
-    deadline). Incomplete uploads are dropped from the memory and from the UAV count.
+    Slow timescale: the method's decision on the expected gains; its set is the UAVs that
+    decision delivers (FairCen's equal-rate powers may deliver none). Fast timescale: at each
+    snapshot t the set stays fixed and gets minimal powers for the rate that finishes each
+    UAV's *remaining* bits by the deadline (remaining / (T − t)), so a UAV that fell behind
+    during a blockage catches up later; when a snapshot cannot carry the whole set, the
+    method's own lowest-priority members pause (:func:`_drop_priority`). Delivered bits
+    integrate each snapshot's rate until the next one (the last holds until the deadline).
+    Incomplete uploads are dropped from the memory and from the UAV count.
     """
     from services.allocation.schemas import PowerRequest
     from services.allocation.service import allocate, allocate_power
@@ -443,35 +489,41 @@ def two_timescale(
     sc, c = trial.scenario, trial.comm
     ch = sc.channels
     rows = [ch.uav_ids.index(u) for u in trial.ids]
-    stats = statistical_gains(np.asarray(ch.path_gain)[rows], int(np.asarray(ch.h).shape[1]))
     times = np.asarray(ch.times_s) if ch.is_dynamic else np.array([0.0])
     series = np.asarray(ch.h_series)[:, rows] if ch.is_dynamic else trial.h[None]
+    stats = statistical_gains(mean_path_gain(series), int(series.shape[-1]))
+    deadline = float(c.collection_time_s)
     out = []
     for name, solver in methods:
         req = allocation_request(trial, solver=solver, gains=stats)
         dec = allocate(req)
-        sel = list(dec.selected)
+        sel = [u for u in dec.selected if u in set(dec.delivered)]
         t_pilot = float(dec.pilot_time_s)
-        delivered = dict.fromkeys(trial.ids, 0.0)
+        need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
+        left = dict(need)
         rate_sum: list[float] = []
+        prio = _drop_priority(trial, solver)
         if sel:
             starts = np.maximum(times, t_pilot)
-            ends = np.append(starts[1:], c.collection_time_s)
+            ends = np.append(starts[1:], deadline)
             for s_idx in range(len(times)):
                 dt = float(max(ends[s_idx] - starts[s_idx], 0.0))
-                if dt <= 0:
+                t_now = float(starts[s_idx])
+                if dt <= 0 or t_now >= deadline:
                     continue
                 g = gains_of(series[s_idx], c.receiver, c.noise_power_w)
-                preq = PowerRequest(
-                    **allocation_request(trial, solver=solver, gains=g).model_dump(),
-                    selected=sel,
-                )
-                pr = allocate_power(preq)
+                body = allocation_request(trial, solver=solver, gains=g).model_dump()
+                for row in body["uavs"]:
+                    u = row["id"]
+                    # remaining bits by the deadline: λ = left / ((T − t) B)
+                    row["payload_bits"] = row["pilot_bits"] + max(left[u], 0.0)
+                    row["qom"], row["eta"] = max(prio[u], 0.0) + 1e-12, 1.0
+                body["pilot_time_s"] = t_now
+                pr = allocate_power(PowerRequest(**body, selected=sel))
                 for u in sel:
-                    delivered[u] += float(pr.rate_bps.get(u, 0.0)) * dt
+                    left[u] -= float(pr.rate_bps.get(u, 0.0)) * dt
                 rate_sum.append(float(sum(pr.rate_bps.get(u, 0.0) for u in sel)))
-        need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
-        complete = [u for u in sel if delivered[u] >= need[u] * (1 - 1e-5)]
+        complete = [u for u in sel if left[u] <= need[u] * 1e-5]
         r = MethodResult(
             name=name,
             solver=solver,
@@ -479,7 +531,7 @@ def two_timescale(
             sum_score=float(sum(trial.scores[u] for u in complete)),
             sum_qom=float(sum(trial.qoms[u] for u in complete)),
             sum_rate_bps=float(np.mean(rate_sum)) if rate_sum else 0.0,
-            feasible=len(complete) == len(sel),
+            feasible=len(complete) == len(dec.selected),
         )
         if with_qa:
             r.qa_accuracy, r.per_type = trial.ask(list(trial.m0) + complete)

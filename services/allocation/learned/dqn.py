@@ -17,7 +17,6 @@ UAVs are already in. Q(stop) is fixed at 0, the value of collecting nothing more
 from __future__ import annotations
 
 import functools
-import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -29,11 +28,12 @@ from scipy.linalg.lapack import dgesv
 from services.allocation.learned.features import N_FEATURES, padded_features
 from services.allocation.learned.l2m import (
     WEIGHTS_DIR,
-    build_mlp,
     check_size,
     instance_arrays,
     torch_threads,
 )
+from services.allocation.learned.mlp import build_mlp, mlp_numpy, numpy_layers, restore_mlp
+from services.allocation.learned.persistence import load_weights, save_weights
 from services.allocation.problem import POWER_RTOL, Decision, Instance, make_decision
 from services.allocation.solvers import Options, register
 from services.errors import InvalidInput
@@ -291,25 +291,11 @@ class DQNSolver:
 
     # --- inference ------------------------------------------------------------------------
     def _export_numpy(self) -> None:
-        import torch
-
-        self.numpy_layers_ = [
-            (
-                m.weight.detach().numpy().T.astype(np.float64),
-                m.bias.detach().numpy().astype(np.float64),
-            )
-            for m in self.model_
-            if isinstance(m, torch.nn.Linear)
-        ]
+        self.numpy_layers_ = numpy_layers(self.model_)
 
     def q_values(self, x: np.ndarray) -> np.ndarray:
-        a = x.astype(np.float64)
-        last = len(self.numpy_layers_) - 1
-        for i, (w, b) in enumerate(self.numpy_layers_):
-            a = a @ w + b
-            if i < last:
-                np.maximum(a, 0.0, out=a)
-        return a[:, 0]
+        """Q-value of each row of ``x`` (n, N_INPUT): shape (n,)."""
+        return mlp_numpy(self.numpy_layers_, x)
 
     def predict(self, instance: Instance) -> Decision:
         """Greedy rollout of the learned Q-values under the feasibility mask."""
@@ -346,49 +332,26 @@ class DQNSolver:
 
     # --- persistence ----------------------------------------------------------------------
     def save(self, path: str | Path, *, card: dict[str, Any] | None = None) -> Path:
-        import torch
-
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(
-            {
-                "format": "laqa-dqn",
-                "format_version": FORMAT_VERSION,
-                "params": self.get_params(),
-                "state_dict": self.model_.state_dict(),
-                "episodes_run": self.episodes_run_,
-            },
-            path,
-        )
-        if card is not None:
-            path.with_suffix(".json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
-        return path
+        blob = {
+            "format": "laqa-dqn",
+            "format_version": FORMAT_VERSION,
+            "params": self.get_params(),
+            "state_dict": self.model_.state_dict(),
+            "episodes_run": self.episodes_run_,
+        }
+        return save_weights(path, blob, card=card)
 
     @classmethod
     def load(cls, path: str | Path) -> DQNSolver:
-        import torch
-
-        path = Path(path)
-        if not path.is_file():
-            raise InvalidInput(
-                f"weights: no DQN weights file at {path}", details={"field": "weights"}
-            )
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(blob, dict) or blob.get("format") != "laqa-dqn":
-            raise InvalidInput(
-                f"weights: {path} is not a DQN weights file", details={"field": "weights"}
-            )
-        if blob.get("format_version") != FORMAT_VERSION:
-            raise InvalidInput(
-                f"weights: {path} has format version {blob.get('format_version')}, expected "
-                f"{FORMAT_VERSION}",
-                details={"field": "weights"},
-            )
+        blob = load_weights(
+            path,
+            fmt="laqa-dqn",
+            label="DQN",
+            version=FORMAT_VERSION,
+            retrain_hint=f"expected {FORMAT_VERSION}",
+        )
         est = cls(**blob["params"])
-        model = build_mlp(N_INPUT, est.hidden)
-        model.load_state_dict(blob["state_dict"])
-        model.eval()
-        est.model_ = model
+        est.model_ = restore_mlp(blob["state_dict"], N_INPUT, est.hidden)
         est.episodes_run_ = int(blob["episodes_run"])
         est._export_numpy()
         return est

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,8 @@ from services.allocation.learned.features import (
     InstanceArrays,
     padded_features,
 )
+from services.allocation.learned.mlp import build_mlp, mlp_numpy, numpy_layers, restore_mlp
+from services.allocation.learned.persistence import load_weights, save_weights
 from services.allocation.problem import POWER_RTOL, Decision, Instance, make_decision
 from services.allocation.solvers import Options, register
 from services.errors import InvalidInput
@@ -198,19 +199,6 @@ def torch_threads(n: int) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
-
-
-def build_mlp(n_in: int, hidden: Sequence[int]) -> Any:
-    """Shared per-slot MLP: n_in → hidden... → 1 logit (ReLU)."""
-    import torch
-
-    layers: list[Any] = []
-    width = n_in
-    for h in hidden:
-        layers += [torch.nn.Linear(width, int(h)), torch.nn.ReLU()]
-        width = int(h)
-    layers.append(torch.nn.Linear(width, 1))
-    return torch.nn.Sequential(*layers)
 
 
 def focal_loss(logits: Any, targets: Any, mask: Any, gamma: float) -> Any:
@@ -391,25 +379,10 @@ class L2MSolver:
             raise InvalidInput("l2m: model is not fitted; call fit() or load()")
 
     def _export_numpy(self) -> None:
-        import torch
-
-        layers = [m for m in self.model_ if isinstance(m, torch.nn.Linear)]
-        self.numpy_layers_ = [
-            (
-                m.weight.detach().numpy().T.astype(np.float64),
-                m.bias.detach().numpy().astype(np.float64),
-            )
-            for m in layers
-        ]
+        self.numpy_layers_ = numpy_layers(self.model_)
 
     def _logits_numpy(self, z: np.ndarray) -> np.ndarray:
-        a = z.astype(np.float64)
-        last = len(self.numpy_layers_) - 1
-        for i, (w, b) in enumerate(self.numpy_layers_):
-            a = a @ w + b
-            if i < last:
-                np.maximum(a, 0.0, out=a)
-        return a[..., 0]
+        return mlp_numpy(self.numpy_layers_, z)
 
     def predict_proba(self, instance: Instance) -> np.ndarray:
         """Predicted probability that PSO selects each UAV, shape (K,)."""
@@ -449,8 +422,6 @@ class L2MSolver:
         import torch
 
         self._check_fitted()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         blob = {
             "format": "laqa-l2m",
             "format_version": FORMAT_VERSION,
@@ -462,32 +433,18 @@ class L2MSolver:
             "n_train": self.n_train_,
             "loss_curve": list(getattr(self, "loss_curve_", [])),
         }
-        torch.save(blob, path)
-        if card is not None:
-            path.with_suffix(".json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
-        return path
+        return save_weights(path, blob, card=card)
 
     @classmethod
     def load(cls, path: str | Path) -> L2MSolver:
         """Read a file written by ``save``; refuses other formats and versions clearly."""
-        import torch
-
-        path = Path(path)
-        if not path.is_file():
-            raise InvalidInput(
-                f"weights: no L2M weights file at {path}", details={"field": "weights"}
-            )
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(blob, dict) or blob.get("format") != "laqa-l2m":
-            raise InvalidInput(
-                f"weights: {path} is not an L2M weights file", details={"field": "weights"}
-            )
-        if blob.get("format_version") != FORMAT_VERSION:
-            raise InvalidInput(
-                f"weights: {path} has format version {blob.get('format_version')}, this LAQA "
-                f"reads version {FORMAT_VERSION}; retrain with `laqa train-l2m`",
-                details={"field": "weights"},
-            )
+        blob = load_weights(
+            path,
+            fmt="laqa-l2m",
+            label="L2M",
+            version=FORMAT_VERSION,
+            retrain_hint=f"this LAQA reads version {FORMAT_VERSION}; retrain with `laqa train-l2m`",
+        )
         if list(blob["feature_names"]) != list(FEATURE_NAMES):
             raise InvalidInput(
                 f"weights: {path} was trained on other features; retrain with `laqa train-l2m`",
@@ -496,10 +453,7 @@ class L2MSolver:
         est = cls(**blob["params"])
         est.feature_mean_ = blob["feature_mean"].numpy().astype(np.float32)
         est.feature_std_ = blob["feature_std"].numpy().astype(np.float32)
-        model = build_mlp(N_FEATURES, est.hidden)
-        model.load_state_dict(blob["state_dict"])
-        model.eval()
-        est.model_ = model
+        est.model_ = restore_mlp(blob["state_dict"], N_FEATURES, est.hidden)
         est.n_train_ = int(blob["n_train"])
         est.loss_curve_ = list(blob.get("loss_curve", []))
         est._export_numpy()
