@@ -1,10 +1,18 @@
 # LAQA at scale: Milvus standalone (+ etcd, MinIO), PostgreSQL, Redis, each LAQA service as its
-# own container (`uvicorn api.<name>:app`), a Celery worker, and a one-shot migration job.
-# The same code as the embedded stack (`laqa up`), pointed at other URLs through LAQA_* vars
-# (see docs/configuration.md).
+# own container (`uvicorn api.<name>:app`), Celery workers, one Celery beat, and a one-shot
+# migration job. The same code as the embedded stack (`laqa up`), pointed at other URLs through
+# LAQA_* vars (docs/configuration.md; docs/deployment.md for workers on other machines).
+# tests/deploy/test_compose.py checks every LAQA_* variable and command below against the code.
 #
 #   docker compose up -d --build
 #   curl http://127.0.0.1:8001/healthz            # ingestion; 8002 qa, 8003 allocation, ...
+#   docker compose up -d --scale worker=4         # more exam workers (one beat stays one)
+#
+# Auth is on: make a fleet key for the orchestrator's calls to the other services, then restart
+# it with the key in the environment:
+#   docker compose run --rm migrate laqa keys create --role fleet --name orchestrator --json
+#   export LAQA_API_KEY=laqa_...        # the "key" printed above (shown once)
+#   docker compose up -d orchestrator
 #
 # Add a VLM / LLM server (vLLM, Ollama, ...) and set LAQA_CAPTION_BACKEND=openai,
 # LAQA_CAPTION_BASE_URL, LAQA_LLM_BACKEND=openai, LAQA_LLM_BASE_URL in x-laqa-env below.
@@ -24,6 +32,10 @@ x-laqa-env: &laqa-env
   LAQA_ORCHESTRATOR_URL: http://orchestrator:8000
   LAQA_CAPTION_BACKEND: provided
   LAQA_LLM_BACKEND: extractive
+  LAQA_AUTH_ENABLED: "true"
+  LAQA_API_KEY: ${LAQA_API_KEY:-}
+  LAQA_GAE_QUEUE: laqa-gae
+  LAQA_LOG_FORMAT: json
   HF_HUB_OFFLINE: "1"
 
 x-laqa: &laqa
@@ -48,6 +60,13 @@ x-laqa: &laqa
       condition: service_healthy
     redis:
       condition: service_healthy
+
+x-http-health: &http-health
+  test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8000/readyz', timeout=5)"]
+  interval: 15s
+  timeout: 10s
+  start_period: 60s
+  retries: 5
 
 services:
   etcd:
@@ -122,6 +141,9 @@ services:
 
   redis:
     image: redis:7
+    command: ["redis-server", "--appendonly", "yes"]
+    volumes:
+      - redis-data:/data
     ports:
       - "6379:6379"
     healthcheck:
@@ -131,17 +153,7 @@ services:
       retries: 20
 
   migrate:
-    image: laqa:latest
-    build:
-      context: .
-      dockerfile_inline: |
-        FROM python:3.11-slim
-        WORKDIR /app
-        COPY . /app
-        RUN pip install --no-cache-dir "torch==2.13.0" --index-url https://download.pytorch.org/whl/cpu \
-         && pip install --no-cache-dir -e ".[postgres,redis]"
-        ENV PYTHONUNBUFFERED=1
-    environment: *laqa-env
+    <<: *laqa
     command: ["alembic", "upgrade", "head"]
     restart: "no"
     depends_on:
@@ -152,30 +164,49 @@ services:
     <<: *laqa
     command: ["uvicorn", "api.ingestion:app", "--host", "0.0.0.0", "--port", "8000"]
     ports: ["8001:8000"]
+    healthcheck: *http-health
 
   qa:
     <<: *laqa
     command: ["uvicorn", "api.qa:app", "--host", "0.0.0.0", "--port", "8000"]
     ports: ["8002:8000"]
+    healthcheck: *http-health
 
   allocation:
     <<: *laqa
     command: ["uvicorn", "api.allocation:app", "--host", "0.0.0.0", "--port", "8000"]
     ports: ["8003:8000"]
+    healthcheck: *http-health
 
   gae:
     <<: *laqa
     command: ["uvicorn", "api.gae:app", "--host", "0.0.0.0", "--port", "8000"]
     ports: ["8004:8000"]
+    healthcheck: *http-health
 
   orchestrator:
     <<: *laqa
     command: ["uvicorn", "api.orchestrator:app", "--host", "0.0.0.0", "--port", "8000"]
     ports: ["8005:8000"]
+    healthcheck: *http-health
 
+  dashboard:
+    <<: *laqa
+    command: ["uvicorn", "api.dashboard:app", "--host", "0.0.0.0", "--port", "8000"]
+    ports: ["8006:8000"]
+    healthcheck: *http-health
+
+  # Exam workers: scale freely (--scale worker=N); each consumes the queue named by
+  # LAQA_GAE_QUEUE. Each prefork child loads the embedding model: --concurrency is per container.
   worker:
     <<: *laqa
-    command: ["celery", "-A", "workers.celery_app", "worker", "--loglevel", "INFO", "-B",
+    command: ["celery", "-A", "workers.celery_app:celery_app", "worker", "--loglevel", "INFO",
+              "--concurrency", "2"]
+
+  # The periodic stale-job sweep: exactly one beat per stack (a second would only duplicate it).
+  beat:
+    <<: *laqa
+    command: ["celery", "-A", "workers.celery_app:celery_app", "beat", "--loglevel", "INFO",
               "--schedule", "/data/celerybeat-schedule"]
 
 volumes:

@@ -11,6 +11,7 @@ from fastapi import APIRouter
 
 from api.app_factory import create_app
 from api.errors import error_responses
+from api.security import require_roles
 from services.allocation import service
 from services.allocation.schemas import (
     AllocateRequest,
@@ -20,7 +21,7 @@ from services.allocation.schemas import (
     RegionResponse,
 )
 
-router = APIRouter(tags=["allocation"])
+router = APIRouter(tags=["allocation"], dependencies=[require_roles("fleet")])
 
 
 @router.post(

@@ -22,6 +22,7 @@ from fastapi.routing import APIRoute
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api.errors import ErrorBody, error_responses, install_error_handlers
+from api.idempotency import install as install_idempotency
 from services.config import get_settings
 from services.errors import BackendUnavailable
 from services.observability import metrics as obs_metrics
@@ -137,6 +138,7 @@ class ObservabilityMiddleware:
                 client=f"{client[0]}:{client[1]}" if client else None,
                 service=self.service,
                 quiet=path in QUIET_PATHS and status < 500,
+                key_id=getattr(scope.get("laqa.principal"), "key_id", None),  # api/security.py
             )
             request_id_var.reset(token)
 
@@ -298,6 +300,7 @@ def create_app(
         generate_unique_id_function=operation_id,
     )
     install_error_handlers(app)
+    install_idempotency(app)  # Idempotency-Key and body limit, inside CORS and observability
     origins = get_settings().cors_origins
     if origins:  # closed by default
         app.add_middleware(
@@ -340,6 +343,9 @@ def create_app(
         app.include_router(ready)
 
     app.openapi = _error_body_openapi(app)  # type: ignore[method-assign]
+    from api.security import install_security  # x-roles on every operation (docs/security.md)
+
+    install_security(app)
 
     if metrics:
         _install_collectors()

@@ -17,12 +17,15 @@ from fastapi.responses import HTMLResponse, Response
 
 from api.app_factory import create_app
 from api.deps import BlobStoreDep, SessionDep
+from api.security import require_roles
 from services.errors import NotFound
 from services.observability import dashboard as views
 
 PAGE = Path(__file__).with_name("static") / "dashboard.html"
 
 router = APIRouter(tags=["dashboard"])
+# The page is public (it holds no data); its JSON needs a key (docs/security.md).
+VIEWERS = [require_roles("robot", "fleet")]
 
 
 @lru_cache(maxsize=1)
@@ -35,7 +38,7 @@ def dashboard_page() -> HTMLResponse:
     return HTMLResponse(_page(), headers={"Cache-Control": "no-cache"})
 
 
-@router.get("/dashboard/api/state", include_in_schema=False)
+@router.get("/dashboard/api/state", include_in_schema=False, dependencies=VIEWERS)
 def dashboard_state(
     session: SessionDep,
     asks: int = Query(10, ge=1, le=100),
@@ -51,24 +54,24 @@ def dashboard_state(
     }
 
 
-@router.get("/dashboard/api/overview", include_in_schema=False)
+@router.get("/dashboard/api/overview", include_in_schema=False, dependencies=VIEWERS)
 def dashboard_overview(session: SessionDep) -> dict[str, Any]:
     return views.overview(session)
 
 
-@router.get("/dashboard/api/rounds", include_in_schema=False)
+@router.get("/dashboard/api/rounds", include_in_schema=False, dependencies=VIEWERS)
 def dashboard_rounds(
     session: SessionDep, limit: int = Query(20, ge=1, le=200)
 ) -> list[dict[str, Any]]:
     return views.list_rounds(session, limit=limit)
 
 
-@router.get("/dashboard/api/rounds/latest", include_in_schema=False)
+@router.get("/dashboard/api/rounds/latest", include_in_schema=False, dependencies=VIEWERS)
 def dashboard_latest_round(session: SessionDep) -> dict[str, Any]:
     return {"round": views.round_view(session)}
 
 
-@router.get("/dashboard/api/rounds/{round_id}", include_in_schema=False)
+@router.get("/dashboard/api/rounds/{round_id}", include_in_schema=False, dependencies=VIEWERS)
 def dashboard_round(session: SessionDep, round_id: int) -> dict[str, Any]:
     view = views.round_view(session, round_id)
     if view is None:
@@ -76,21 +79,23 @@ def dashboard_round(session: SessionDep, round_id: int) -> dict[str, Any]:
     return {"round": view}
 
 
-@router.get("/dashboard/api/asks", include_in_schema=False)
+@router.get("/dashboard/api/asks", include_in_schema=False, dependencies=VIEWERS)
 def dashboard_asks(
     session: SessionDep, limit: int = Query(10, ge=1, le=100)
 ) -> list[dict[str, Any]]:
     return views.recent_asks(session, limit=limit)
 
 
-@router.get("/dashboard/api/jobs", include_in_schema=False)
+@router.get("/dashboard/api/jobs", include_in_schema=False, dependencies=VIEWERS)
 def dashboard_jobs(
     session: SessionDep, limit: int = Query(20, ge=1, le=200)
 ) -> list[dict[str, Any]]:
     return views.recent_jobs(session, limit=limit)
 
 
-@router.get("/dashboard/api/frames/{frame_id}/thumbnail", include_in_schema=False)
+@router.get(
+    "/dashboard/api/frames/{frame_id}/thumbnail", include_in_schema=False, dependencies=VIEWERS
+)
 def dashboard_thumbnail(
     session: SessionDep,
     blobs: BlobStoreDep,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
@@ -9,9 +10,10 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
+from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from services.errors import AppError
+from services.errors import AppError, BackendUnavailable
 
 # The detail FastAPI gives an undecodable request body (fastapi.routing, 400).
 BODY_PARSE_ERROR = "There was an error parsing the body"
@@ -67,6 +69,24 @@ def install_error_handlers(app: FastAPI) -> None:
         headers = getattr(exc, "headers", None)
         return JSONResponse(
             _body(exc.code, exc.message, exc.details), status_code=exc.status_code, headers=headers
+        )
+
+    @app.exception_handler(sa_exc.OperationalError)
+    @app.exception_handler(sa_exc.InterfaceError)
+    @app.exception_handler(sa_exc.TimeoutError)
+    async def _database_down(_: Request, exc: Exception) -> JSONResponse:
+        # The database is down, restarting or out of connections: a transient outage the client
+        # should retry (503 + Retry-After), not a bug (500). Its text is logged, not sent.
+        logging.getLogger("laqa.errors").warning("database unavailable: %s", exc)
+        orig = getattr(exc, "orig", None) or exc
+        err = BackendUnavailable(
+            "the database is unavailable right now; retry shortly",
+            details={"backend": "database", "reason": type(orig).__name__},
+        )
+        return JSONResponse(
+            _body(err.code, err.message, err.details),
+            status_code=err.status_code,
+            headers={"Retry-After": "1"},
         )
 
     @app.exception_handler(RequestValidationError)

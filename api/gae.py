@@ -16,12 +16,13 @@ from fastapi import APIRouter, Depends, status
 from api.app_factory import create_app
 from api.deps import SessionDep, SettingsDep
 from api.errors import error_responses
+from api.security import require_roles
 from services.gae import service as gae
 from services.gae.schemas import ExamCreate, ExamCreated, ExamRead, JobRead
 from services.jobs import service as jobs
 
 log = logging.getLogger(__name__)
-router = APIRouter(tags=["gae"])
+router = APIRouter(tags=["gae"], dependencies=[require_roles("fleet")])
 
 
 def get_enqueue(settings: SettingsDep) -> Callable[[str], None]:

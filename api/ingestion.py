@@ -24,10 +24,13 @@ from api.deps import (
     memory_store_for,
 )
 from api.errors import error_responses
+from api.security import OwnUavPath, PrincipalDep, require_roles
+from services.auth.roles import check_uav_scope
 from services.errors import AppError, BackendUnavailable, InvalidInput, PayloadTooLarge
 from services.ingestion import service
 from services.ingestion.images import decode_base64_image
 from services.ingestion.schemas import (
+    FRAME_UPLOAD_OPENAPI_EXTRA,
     BatchFrame,
     FrameBatchCreate,
     FrameBatchResult,
@@ -43,6 +46,10 @@ from services.ingestion.schemas import (
 )
 
 router = APIRouter(tags=["ingestion"])
+
+# Who may call what (docs/security.md): a uav key uploads only as its own UAV.
+UPLOADERS = [require_roles("uav", "fleet"), OwnUavPath]
+READERS = [require_roles("robot", "fleet")]
 
 IdempotencyKey = Annotated[
     str | None,
@@ -87,20 +94,28 @@ def _results(outcomes: list[service.FrameOutcome]) -> FrameBatchResult:
     status_code=201,
     summary="Register a UAV (idempotent: 200 when it already exists)",
     responses={200: {"model": UavRead, "description": "Already registered"}} | error_responses(422),
+    dependencies=UPLOADERS,
 )
-def register_uav(body: UavCreate, session: SessionDep, response: Response) -> UavRead:
+def register_uav(
+    body: UavCreate, session: SessionDep, response: Response, principal: PrincipalDep
+) -> UavRead:
+    check_uav_scope(principal, body.id)
     uav, created = service.upsert_uav(session, data=body)
     if not created:
         response.status_code = 200
     return UavRead.model_validate(uav)
 
 
-@router.get("/uavs", response_model=list[UavRead], summary="List registered UAVs")
+@router.get(
+    "/uavs", response_model=list[UavRead], summary="List registered UAVs", dependencies=READERS
+)
 def list_uavs(session: SessionDep) -> list[UavRead]:
     return [UavRead.model_validate(u) for u in service.list_uavs(session)]
 
 
-@router.get("/uavs/{uav_id}", response_model=UavRead, responses=error_responses(404))
+@router.get(
+    "/uavs/{uav_id}", response_model=UavRead, responses=error_responses(404), dependencies=READERS
+)
 def get_uav(uav_id: str, session: SessionDep) -> UavRead:
     return UavRead.model_validate(service.get_uav(session, uav_id))
 
@@ -112,6 +127,8 @@ def get_uav(uav_id: str, session: SessionDep) -> UavRead:
     summary="Upload one frame (multipart: JSON `metadata` + optional `image`) to the global memory",
     responses={200: {"model": FrameRead, "description": "Already stored (idempotent replay)"}}
     | error_responses(404, 409, 413, 415, 422, 503),
+    openapi_extra=FRAME_UPLOAD_OPENAPI_EXTRA,
+    dependencies=UPLOADERS,
 )
 async def upload_frame(
     uav_id: str,
@@ -183,6 +200,7 @@ _REPLAYED_BATCH: dict[int | str, dict] = {
     status_code=201,
     summary="Upload many frames (JSON, images as base64) to the global memory",
     responses=_REPLAYED_BATCH | error_responses(404, 409, 413, 415, 422, 503),
+    dependencies=UPLOADERS,
 )
 def upload_frames_batch(
     uav_id: str,
@@ -214,6 +232,7 @@ def upload_frames_batch(
     status_code=201,
     summary="Upload a round's pilot frames (candidate memory, not the global memory)",
     responses=_REPLAYED_BATCH | error_responses(404, 409, 413, 415, 422, 503),
+    dependencies=UPLOADERS,
 )
 def upload_pilots(
     uav_id: str,
@@ -241,6 +260,7 @@ def upload_pilots(
     response_model=RetryResult,
     summary="Finish frames left pending or failed (Milvus or captioner was down)",
     responses=error_responses(503),
+    dependencies=[require_roles("fleet")],
 )
 def retry_pending_frames(
     session: SessionDep,
@@ -256,7 +276,12 @@ def retry_pending_frames(
     return RetryResult(attempted=rep.attempted, stored=rep.stored, failed=rep.failed)
 
 
-@router.get("/frames/{frame_id}", response_model=FrameRead, responses=error_responses(404))
+@router.get(
+    "/frames/{frame_id}",
+    response_model=FrameRead,
+    responses=error_responses(404),
+    dependencies=READERS,
+)
 def get_frame(frame_id: int, session: SessionDep) -> FrameRead:
     frame = service.get_frame(session, frame_id)
     return FrameRead(**service.frame_views(session, [frame])[0])
@@ -268,6 +293,7 @@ def get_frame(frame_id: int, session: SessionDep) -> FrameRead:
     responses={200: {"content": {"image/png": {}, "image/jpeg": {}, "image/webp": {}}}}
     | error_responses(404),
     summary="The frame's image bytes",
+    dependencies=READERS,
 )
 def get_frame_image(frame_id: int, session: SessionDep, blobs: BlobStoreDep) -> Response:
     from services.ingestion.images import IMAGE_FORMATS, sniff_format
@@ -279,7 +305,12 @@ def get_frame_image(frame_id: int, session: SessionDep, blobs: BlobStoreDep) -> 
     return Response(data, media_type=IMAGE_FORMATS.get(sniff_format(data) or "", "image/png"))
 
 
-@router.get("/uavs/{uav_id}/frames", response_model=list[FrameRead], responses=error_responses(404))
+@router.get(
+    "/uavs/{uav_id}/frames",
+    response_model=list[FrameRead],
+    responses=error_responses(404),
+    dependencies=READERS,
+)
 def list_uav_frames(
     uav_id: str,
     session: SessionDep,
@@ -296,6 +327,7 @@ def list_uav_frames(
     response_model=MemorySearchResult,
     summary="Search the memory: text (q), time window (t0, t1), UAV, memory version",
     responses=error_responses(422, 503),
+    dependencies=READERS,
 )
 def search_memories(
     store: MemoryStoreDep,

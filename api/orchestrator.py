@@ -6,6 +6,7 @@ from fastapi import APIRouter, Response, status
 
 from api.app_factory import create_app
 from api.errors import error_responses
+from api.security import require_roles
 from services.config import get_settings
 from services.db.session import get_engine, session_scope
 from services.orchestrator import rounds, service
@@ -20,6 +21,7 @@ from services.orchestrator.schemas import (
 )
 
 router = APIRouter(tags=["rounds"])
+FLEET = [require_roles("fleet")]
 
 
 @router.post(
@@ -28,11 +30,12 @@ router = APIRouter(tags=["rounds"])
     response_model=RoundAccepted,
     responses=error_responses(404, 422),
     summary="Start a collection round (pilots → GAE → MemCen → uploads → merge)",
+    dependencies=FLEET,
 )
 def create_round(body: RoundCreate, response: Response) -> RoundAccepted:
     settings = get_settings()
     with session_scope(get_engine(settings)) as session:
-        round_id = service.create_round(session, body=body)
+        round_id = service.create_round(session, body=body, settings=settings)
     if body.start:
         service.start_driver(round_id, settings)
     response.headers["Location"] = f"/rounds/{round_id}"
@@ -44,6 +47,7 @@ def create_round(body: RoundCreate, response: Response) -> RoundAccepted:
     response_model=RoundRead,
     responses=error_responses(404),
     summary="Round state, per-UAV QoM, decision, powers, rates and upload progress",
+    dependencies=FLEET,
 )
 def get_round(round_id: int) -> RoundRead:
     with session_scope(get_engine()) as session:
@@ -55,6 +59,7 @@ def get_round(round_id: int) -> RoundRead:
     response_model=DecisionRead,
     responses=error_responses(404, 409),
     summary="Whether, and at what power, each UAV uploads",
+    dependencies=[require_roles("uav", "fleet")],
 )
 def get_decision(round_id: int) -> DecisionRead:
     with session_scope(get_engine()) as session:
@@ -66,6 +71,7 @@ def get_decision(round_id: int) -> DecisionRead:
     response_model=RoundRead,
     responses=error_responses(404, 409),
     summary="Close a round whose memory is merged",
+    dependencies=FLEET,
 )
 def close_round(round_id: int) -> RoundRead:
     engine = get_engine()
@@ -80,6 +86,7 @@ def close_round(round_id: int) -> RoundRead:
     status_code=status.HTTP_202_ACCEPTED,
     responses=error_responses(404),
     summary="Resume driving a round (after a restart of the orchestrator)",
+    dependencies=FLEET,
 )
 def resume_round(round_id: int) -> RoundRead:
     settings = get_settings()
@@ -95,6 +102,7 @@ def resume_round(round_id: int) -> RoundRead:
     response_model=ChannelUpdateResult,
     responses=error_responses(404, 409, 422, 503),
     summary="Channel-state update (power re-allocation, set fixed) or task change (re-select)",
+    dependencies=FLEET,
 )
 def channel_update(round_id: int, body: ChannelUpdate) -> ChannelUpdateResult:
     settings = get_settings()

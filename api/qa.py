@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 from api.app_factory import create_app
 from api.deps import EmbedderDep, MemoryStoreDep, SettingsDep, get_session
 from api.errors import error_responses
+from api.security import require_roles
 from services.qa import service
 from services.qa.schemas import AskRead, AskRequest, CoordinateFrameCreate, CoordinateFrameRead
 
@@ -20,7 +21,7 @@ from services.qa.schemas import AskRead, AskRequest, CoordinateFrameCreate, Coor
 # (GET /ask/{id}) finds it; the shared SessionDep commits after the response.
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
-router = APIRouter(tags=["qa"])
+router = APIRouter(tags=["qa"], dependencies=[require_roles("robot", "fleet")])
 
 
 @router.post(

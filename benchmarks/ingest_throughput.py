@@ -115,6 +115,9 @@ def main() -> None:
         upgrade(settings.database_url)
         env = child_env(settings)
         env["LAQA_MAX_BATCH_FRAMES"] = str(settings.max_batch_frames)
+        # Measures ingestion, not key checks: a private loopback server in dev mode.
+        env["LAQA_AUTH_ENABLED"] = "false"
+        env["LAQA_RATE_LIMIT_PER_MINUTE"] = "0"
         log = open(tmp_path / "api.log", "ab")  # noqa: SIM115
         api = subprocess.Popen(  # noqa: S603
             [

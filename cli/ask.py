@@ -121,12 +121,17 @@ def ask_local(data_dir: Path, body: dict[str, Any]) -> dict[str, Any]:
     return read.model_dump(mode="json")
 
 
-def ask_http(url: str, body: dict[str, Any], timeout_s: float) -> dict[str, Any]:
-    """POST ``body`` to ``{url}/ask``; errors come back as AppErrors with the server's message."""
+def ask_http(url: str, body: dict[str, Any], timeout_s: float, api_key: str = "") -> dict[str, Any]:
+    """POST ``body`` to ``{url}/ask``; errors come back as AppErrors with the server's message.
+
+    ``api_key`` (default ``LAQA_API_KEY``) is sent as a bearer token: a stack with auth on
+    answers 401 without one (``--data-dir`` needs none: it reads the directory itself).
+    """
     import httpx
 
+    headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
     try:
-        resp = httpx.post(f"{url.rstrip('/')}/ask", json=body, timeout=timeout_s)
+        resp = httpx.post(f"{url.rstrip('/')}/ask", json=body, timeout=timeout_s, headers=headers)
     except httpx.HTTPError as exc:
         raise BackendUnavailable(
             f"LAQA at {url} is unreachable ({exc}); start it with `laqa up` or pass --data-dir",
@@ -201,7 +206,9 @@ def register(app: typer.Typer) -> None:
                 result = ask_local(data_dir.expanduser(), body)
             else:
                 settings = get_settings()
-                result = ask_http(url or settings.qa_url, body, settings.http_timeout_s + 60)
+                result = ask_http(
+                    url or settings.qa_url, body, settings.http_timeout_s + 60, settings.api_key
+                )
         except AppError as exc:
             error = {"error": {"code": exc.code, "message": exc.message, "details": exc.details}}
             if as_json:

@@ -23,6 +23,7 @@ app = typer.Typer(
     add_completion=False,
 )
 
+
 @app.callback()
 def main() -> None:
     """LAQA: low-altitude question answering with multi-agent memory aggregation."""

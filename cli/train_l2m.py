@@ -1,4 +1,5 @@
-"""``laqa train-l2m``: reproduce the shipped L2M weights (or train new ones) with progress bars.
+"""``laqa train-l2m`` / ``laqa train-dqn``: reproduce the shipped learned-solver weights (or train
+new ones) with progress bars.
 
 Same seed and instance count → the same Town04 instances, the same PSO labels and the same
 weights file as ``services/allocation/weights/l2m_k10.pt`` (whose JSON card records them).
@@ -7,9 +8,58 @@ weights file as ``services/allocation/weights/l2m_k10.pt`` (whose JSON card reco
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import typer
+
+
+@contextmanager
+def _training_bars(*, remaining: bool) -> Iterator[tuple[Any, Any]]:
+    """(console, progress) for one training run; an ``AppError`` inside ends it with exit 2."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from services.errors import AppError
+
+    console = Console(stderr=True)
+    columns = [
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+    ]
+    if remaining:
+        columns.append(TimeRemainingColumn())
+    try:
+        with Progress(*columns, console=console) as bar:
+            yield console, bar
+    except AppError as exc:
+        console.print(f"[red]error:[/red] {exc.message}")
+        raise typer.Exit(2) from None
+
+
+def _print_card(card: dict[str, Any]) -> None:
+    typer.echo(json.dumps(card, indent=2, sort_keys=True))
+
+
+def _bar_callback(bar: Any, task: Any, info: Callable[[float], str]) -> Callable[..., None]:
+    """A ``(done, total, value)`` progress callback that moves ``task`` and shows ``info``."""
+
+    def update(done: int, total: int, value: float) -> None:
+        bar.update(task, completed=done, info=info(value))
+
+    return update
 
 
 def register(app: typer.Typer) -> None:
@@ -30,55 +80,28 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Train L2M on Town04 instances labelled by PSO, and save weights + model card."""
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         from services.allocation.learned.training import train_l2m
-        from services.errors import AppError
 
-        console = Console(stderr=True)
-        with Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[info]}"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=console,
-        ) as bar:
+        with _training_bars(remaining=True) as (console, bar):
             t_label = bar.add_task(f"labels ({label_solver})", total=instances, info="")
             t_epoch = bar.add_task("epochs", total=epochs, info="")
 
             def on_label(done: int, total: int) -> None:
                 bar.update(t_label, completed=done)
 
-            def on_epoch(done: int, total: int, loss: float) -> None:
-                bar.update(t_epoch, completed=done, info=f"loss {loss:.4f}")
-
-            try:
-                result = train_l2m(
-                    n_instances=instances,
-                    k=k,
-                    seed=seed,
-                    out=out,
-                    label_solver=label_solver,
-                    n_validation=validation,
-                    estimator={"epochs": epochs},
-                    on_label=on_label,
-                    on_epoch=on_epoch,
-                )
-            except AppError as exc:
-                console.print(f"[red]error:[/red] {exc.message}")
-                raise typer.Exit(2) from None
+            result = train_l2m(
+                n_instances=instances,
+                k=k,
+                seed=seed,
+                out=out,
+                label_solver=label_solver,
+                n_validation=validation,
+                estimator={"epochs": epochs},
+                on_label=on_label,
+                on_epoch=_bar_callback(bar, t_epoch, lambda loss: f"loss {loss:.4f}"),
+            )
         console.print(f"wrote {result.path} and {Path(str(result.path)).with_suffix('.json')}")
-        typer.echo(json.dumps(result.card, indent=2, sort_keys=True))
+        _print_card(result.card)
 
     @app.command("train-dqn")
     def train_dqn_cmd(
@@ -92,44 +115,18 @@ def register(app: typer.Typer) -> None:
         validation: int = typer.Option(200, "--validation", min=0, help="Check vs exact."),
     ) -> None:
         """Train the DQN baseline (reward only, feasibility mask), save weights + card."""
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-        )
-
         from services.allocation.learned.training import train_dqn
-        from services.errors import AppError
 
-        console = Console(stderr=True)
-        with Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[info]}"),
-            TimeElapsedColumn(),
-            console=console,
-        ) as bar:
+        with _training_bars(remaining=False) as (console, bar):
             task = bar.add_task("episodes", total=episodes, info="")
-
-            def on_episode(done: int, total: int, mean_return: float) -> None:
-                bar.update(task, completed=done, info=f"return {mean_return:.3f}")
-
-            try:
-                result = train_dqn(
-                    episodes=episodes,
-                    k=k,
-                    seed=seed,
-                    out=out,
-                    n_validation=validation,
-                    max_train_s=max_train_s,
-                    on_episode=on_episode,
-                )
-            except AppError as exc:
-                console.print(f"[red]error:[/red] {exc.message}")
-                raise typer.Exit(2) from None
+            result = train_dqn(
+                episodes=episodes,
+                k=k,
+                seed=seed,
+                out=out,
+                n_validation=validation,
+                max_train_s=max_train_s,
+                on_episode=_bar_callback(bar, task, lambda ret: f"return {ret:.3f}"),
+            )
         console.print(f"wrote {result.path}")
-        typer.echo(json.dumps(result.card, indent=2, sort_keys=True))
+        _print_card(result.card)

@@ -62,6 +62,7 @@ def up(
 
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     stack = Stack(settings, service=service, worker=worker)
+    own_keys = _auth_setup(console, settings, service)
     try:
         try:
             with console.status(f"starting the LAQA stack ({service}) in {settings.data_dir} …"):
@@ -87,9 +88,57 @@ def up(
     finally:
         console.print("stopping …")
         stack.stop()
+        _auth_teardown(settings, own_keys)
         for s, handler in previous.items():
             signal.signal(s, handler)
         console.print("stopped.")
     if stop.is_set():
         return
     raise typer.Exit(code=1)
+
+
+def _auth_setup(console: Any, settings: Any, service: str) -> Any:
+    """With auth on: say how to get a key when none exists, and give the stack its own key.
+
+    The orchestrator calls the other services over HTTP; without ``LAQA_API_KEY`` it gets a
+    fleet key issued for this run (children inherit it through the environment), revoked at
+    stop. Returns those keys (None when none were issued).
+    """
+    if not settings.auth_enabled or service == "worker":
+        return None
+    import os
+
+    from services.auth import keys
+    from services.db.migrate import upgrade
+    from services.db.session import get_engine, session_scope
+
+    upgrade(settings.database_url)
+    engine = get_engine(settings)
+    with session_scope(engine) as session:
+        active = keys.list_keys(session, include_revoked=False)
+    if not active:
+        console.print(
+            "[yellow]auth is on and no API key exists yet: every route but /healthz, /readyz "
+            "and /metrics answers 401. Create one with\n  laqa keys create --role admin\n"
+            "(or --role fleet | robot | uav --uav ID) and send it as `Authorization: Bearer "
+            "<key>`. Dev mode without auth: LAQA_AUTH_ENABLED=false.[/yellow]"
+        )
+    if settings.api_key or service not in ("all", "orchestrator"):
+        return None
+    from services.auth.bootstrap import issue_stack_keys
+
+    own = issue_stack_keys(engine, label=f"laqa up {service} pid {os.getpid()}")
+    os.environ["LAQA_API_KEY"] = own.fleet
+    return own
+
+
+def _auth_teardown(settings: Any, own: Any) -> None:
+    if own is None:
+        return
+    import os
+
+    from services.auth.bootstrap import revoke_stack_keys
+    from services.db.session import get_engine
+
+    os.environ.pop("LAQA_API_KEY", None)
+    revoke_stack_keys(get_engine(settings), own)

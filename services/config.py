@@ -12,9 +12,9 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -106,6 +106,22 @@ class Settings(BaseSettings):
     max_uavs: int = Field(default=1000, ge=1, description="Largest K accepted by /allocate.")
     exact_max_uavs: int = Field(default=24, ge=1, le=64)
 
+    # --- idempotency & limits ------------------------------------------------------------
+    idempotency_ttl_s: float = Field(
+        default=86400.0, gt=0, description="How long a finished Idempotency-Key is replayed."
+    )
+    idempotency_in_progress_timeout_s: float = Field(
+        default=300.0,
+        gt=0,
+        description="A key whose request never finished (crash) is free again after this.",
+    )
+    max_request_bytes: int = Field(
+        default=256 * 1024 * 1024,
+        ge=1,
+        description="Largest request body (413 above): a full batch of max_batch_frames "
+        "typical frames (200 kB image as base64 + metadata, ~268 kB each) fits.",
+    )
+
     # --- services ------------------------------------------------------------------------
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=1, le=65535)
@@ -117,6 +133,64 @@ class Settings(BaseSettings):
     http_timeout_s: float = Field(default=30.0, gt=0)
     http_retries: int = Field(default=3, ge=0, le=20)
     cors_origins: list[str] = Field(default_factory=list)
+    scenario_roots: list[Path] = Field(
+        default_factory=list,
+        description="Directories a scenario fleet (POST /rounds fleet.scenario_dir) may be read "
+        "from; empty: data_dir only. A fleet key must not make the server read anywhere on disk.",
+    )
+
+    # --- auth ----------------------------------------------------------------------------
+    auth_enabled: bool = Field(
+        default=True, description="Secure by default; false = dev mode, every request allowed."
+    )
+    api_key: str = Field(
+        default="", repr=False, description="Key this process sends on its calls to services."
+    )
+    uav_keys: dict[str, str] = Field(
+        default_factory=dict,
+        repr=False,
+        description="UAV id -> uav-role key: simulated UAVs upload with their own key.",
+    )
+    rate_limit_per_minute: int = Field(
+        default=600, ge=0, description="Requests per minute per key (0 = no limit)."
+    )
+    rate_limit_burst: int = Field(default=120, ge=1, description="Token-bucket size per key.")
+    rate_limit_role_per_minute: dict[
+        Literal["uav", "fleet", "robot", "admin"], Annotated[int, Field(ge=0)]
+    ] = Field(
+        default_factory=dict, description='Per-role override, e.g. {"fleet": 6000, "admin": 0}.'
+    )
+
+    # --- workers & logging (env names unchanged from when they were read ad hoc) -----------
+    gae_queue: str = Field(
+        default="laqa-gae",
+        min_length=1,
+        max_length=200,
+        pattern=r"^[A-Za-z0-9_.:-]+$",
+        description="Celery queue of exam jobs; a distinct name isolates stacks on one broker.",
+    )
+    broker_key_prefix: str = Field(
+        default="", max_length=200, description="Redis key prefix (global_keyprefix); '' = none."
+    )
+    broker_poll_s: float = Field(
+        default=0.2, gt=0, le=60, description="Polling interval of the SQLite (sqla+) broker."
+    )
+    torch_threads: int = Field(
+        default=1, ge=1, le=1024, description="torch intra-op threads of a Celery worker."
+    )
+    worker_reaper: bool = Field(
+        default=True, description="Run the stale-job reaper thread in every worker."
+    )
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"] = "INFO"
+    log_format: Literal["json", "text"] = "json"
+
+    @field_validator("log_level", "log_format", mode="before")
+    @classmethod
+    def _log_case(cls, value: object, info: ValidationInfo) -> object:
+        """``info`` / ``TEXT`` were accepted before these moved here: keep accepting them."""
+        if not isinstance(value, str):
+            return value
+        return value.upper() if info.field_name == "log_level" else value.lower()
 
     @model_validator(mode="after")
     def _fill_derived(self) -> Settings:

@@ -6,6 +6,7 @@ Services raise these (never FastAPI's HTTPException); ``api/errors.py`` renders 
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 
@@ -49,8 +50,11 @@ class UnsupportedMedia(AppError):
 
 
 class Unauthorized(AppError):
+    """No key, or an unknown or revoked one (401; the header says how to authenticate)."""
+
     status_code = 401
     code = "unauthorized"
+    headers = {"WWW-Authenticate": 'Bearer realm="laqa"'}
 
 
 class Forbidden(AppError):
@@ -59,8 +63,17 @@ class Forbidden(AppError):
 
 
 class RateLimited(AppError):
+    """Too many requests (429); ``retry_after_s`` becomes a ``Retry-After`` header (seconds)."""
+
     status_code = 429
     code = "rate_limited"
+
+    def __init__(
+        self, message: str, *, details: Any = None, retry_after_s: float | None = None
+    ) -> None:
+        super().__init__(message, details=details)
+        if retry_after_s is not None:
+            self.headers = {"Retry-After": str(max(1, math.ceil(retry_after_s)))}
 
 
 class BackendUnavailable(AppError):

@@ -69,6 +69,8 @@ def child_env(settings: Settings) -> dict[str, str]:
             "TOKENIZERS_PARALLELISM": env.get("TOKENIZERS_PARALLELISM", "false"),
         }
     )
+    if settings.scenario_roots:
+        env["LAQA_SCENARIO_ROOTS"] = json.dumps([str(r) for r in settings.scenario_roots])
     path = env.get("PYTHONPATH", "")
     env["PYTHONPATH"] = str(REPO_ROOT) + (os.pathsep + path if path else "")
     return env

@@ -17,6 +17,12 @@ def utcnow() -> datetime:
     return datetime.now(UTC)
 
 
+def naive_utcnow() -> datetime:
+    """Now, in UTC, without tzinfo: what the tables store, so SQLite and PostgreSQL columns
+    compare the same way (a naive and an aware datetime cannot be compared)."""
+    return datetime.now(UTC).replace(tzinfo=None)
+
+
 def as_utc(value: datetime) -> datetime:
     """``value`` with its offset; a naive value is taken to be UTC (how LAQA stores times)."""
     return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)

@@ -9,25 +9,24 @@ Two transport quirks handled here (DESIGN.md): the SQLAlchemy transport passes
 ``broker_transport_options`` straight to ``create_engine()``, so nothing may go there for it and
 its polling interval is set on the transport class; Redis gets its visibility timeout (above
 the hard time limit, or a long exam would be delivered twice while it runs) and an optional key
-prefix. ``LAQA_GAE_QUEUE`` and ``LAQA_BROKER_KEY_PREFIX`` isolate parallel stacks (tests) on one
-broker.
+prefix. ``settings.gae_queue`` and ``settings.broker_key_prefix`` (``LAQA_GAE_QUEUE``,
+``LAQA_BROKER_KEY_PREFIX``) isolate parallel stacks (tests) on one broker.
 """
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 from celery import Celery
 
 from services.config import Settings, get_settings
 
-DEFAULT_QUEUE = "laqa-gae"
-SQLITE_POLL_S = float(os.environ.get("LAQA_BROKER_POLL_S", "0.2"))
+DEFAULT_QUEUE = Settings.model_fields["gae_queue"].default
 
 
-def gae_queue() -> str:
-    return os.environ.get("LAQA_GAE_QUEUE", DEFAULT_QUEUE)
+def gae_queue(settings: Settings | None = None) -> str:
+    """The exam queue of these settings (default: the process settings)."""
+    return (settings or get_settings()).gae_queue
 
 
 def _set_sqla_polling(interval_s: float) -> None:
@@ -38,7 +37,7 @@ def _set_sqla_polling(interval_s: float) -> None:
 
 def celery_config(settings: Settings) -> dict[str, Any]:
     hard_s = float(settings.job_time_limit_s)
-    queue = gae_queue()
+    queue = settings.gae_queue
     conf: dict[str, Any] = {
         "broker_url": settings.broker_url,
         "result_backend": settings.result_backend,
@@ -64,13 +63,12 @@ def celery_config(settings: Settings) -> dict[str, Any]:
     }
     if settings.broker_url.startswith(("redis://", "rediss://")):
         opts: dict[str, Any] = {"visibility_timeout": int(hard_s + 600)}
-        prefix = os.environ.get("LAQA_BROKER_KEY_PREFIX")
-        if prefix:
-            opts["global_keyprefix"] = prefix
+        if settings.broker_key_prefix:
+            opts["global_keyprefix"] = settings.broker_key_prefix
         conf["broker_transport_options"] = opts
         conf["result_backend_transport_options"] = dict(opts)
     elif settings.broker_url.startswith("sqla+"):
-        _set_sqla_polling(SQLITE_POLL_S)
+        _set_sqla_polling(settings.broker_poll_s)
         if settings.broker_url.startswith("sqla+sqlite:///"):
             from pathlib import Path
 
@@ -91,12 +89,12 @@ def make_celery(settings: Settings | None = None) -> Celery:
 celery_app = make_celery()
 
 
-_apps: dict[tuple[str, str], Celery] = {}
+_apps: dict[tuple[str, str, str], Celery] = {}
 
 
 def app_for(settings: Settings) -> Celery:
     """A Celery app for these settings' broker (producers in the API use it to send jobs)."""
-    key = (settings.broker_url, gae_queue())
+    key = (settings.broker_url, settings.gae_queue, settings.broker_key_prefix)
     if key not in _apps:
         _apps[key] = make_celery(settings)
     return _apps[key]
@@ -104,4 +102,4 @@ def app_for(settings: Settings) -> Celery:
 
 def send_exam_job(settings: Settings, job_id: str) -> None:
     """Publish one exam job by task name (the API need not import the task code)."""
-    app_for(settings).send_task("laqa.gae.run_exam", args=[job_id], queue=gae_queue())
+    app_for(settings).send_task("laqa.gae.run_exam", args=[job_id], queue=settings.gae_queue)

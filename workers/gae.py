@@ -202,7 +202,7 @@ def _warm_up() -> None:
         import torch
 
         # one query embedding at a time: extra intra-op threads only contend for the cores
-        torch.set_num_threads(int(os.environ.get("LAQA_TORCH_THREADS", "1")))
+        torch.set_num_threads(get_settings().torch_threads)
         backends(get_settings())
     except Exception:  # the first task will report it properly
         log.exception("warm-up of the embedder / Milvus store failed")
@@ -212,7 +212,7 @@ def _warm_up() -> None:
 def _start_reaper(**_: Any) -> None:
     """Warm the model up (a re-queued job should not wait for imports) and start the reaper."""
     threading.Thread(target=_warm_up, name="laqa-warmup", daemon=True).start()
-    if os.environ.get("LAQA_WORKER_REAPER", "1") == "0":
+    if not get_settings().worker_reaper:
         return
     interval = max(0.5, get_settings().job_heartbeat_s)
     threading.Thread(target=_reaper_loop, args=(interval,), name="laqa-reaper", daemon=True).start()

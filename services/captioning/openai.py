@@ -10,8 +10,6 @@ from __future__ import annotations
 import base64
 import time
 
-import httpx
-
 from services.captioning.schemas import (
     CaptionError,
     CaptionRejected,
@@ -22,7 +20,7 @@ from services.captioning.schemas import (
 )
 from services.config import Settings, get_settings
 from services.errors import BackendUnavailable
-from services.llm.http import ServerRejected, chat_choice, post_json
+from services.llm.http import ServerRejected, chat_choice, openai_client, post_json
 
 
 class OpenAICaptioner:
@@ -48,10 +46,7 @@ class OpenAICaptioner:
         self.max_attempts = max_attempts
         self.max_tokens = max_tokens
         self.backoff_s = backoff_s
-        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
-        self._client = httpx.Client(
-            timeout=httpx.Timeout(timeout_s, connect=min(timeout_s, 10.0)), headers=headers
-        )
+        self._client = openai_client(api_key, timeout_s)
 
     @classmethod
     def from_settings(cls, settings: Settings | None = None) -> OpenAICaptioner:

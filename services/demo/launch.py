@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import json
 import os
 import subprocess
 import sys
@@ -43,8 +44,15 @@ def stack_env(settings: Settings) -> dict[str, str]:
             "TRANSFORMERS_OFFLINE": "1",
             "TOKENIZERS_PARALLELISM": "false",
             "PYTHONUNBUFFERED": "1",
+            "LAQA_AUTH_ENABLED": "true" if settings.auth_enabled else "false",
         }
     )
+    # The keys the stack uses for its own calls (the demo's; see services.auth.bootstrap).
+    for name, value in (("LAQA_API_KEY", settings.api_key), ("LAQA_UAV_KEYS", settings.uav_keys)):
+        if value:
+            env[name] = value if isinstance(value, str) else json.dumps(value)
+    if settings.scenario_roots:
+        env["LAQA_SCENARIO_ROOTS"] = json.dumps([str(r) for r in settings.scenario_roots])
     env.pop("LAQA_CONFIG_FILE", None)
     return env
 

@@ -153,10 +153,20 @@ def run_demo(
     m0 = fleet.initial_memory_uavs
     ids = fleet.uav_ids
     s = settings or demo_settings(data_dir)
+    if not Path(scen_dir).resolve().is_relative_to(Path(s.data_dir).resolve()):
+        # a scenario given from elsewhere: let the stack read it (it reads only these roots)
+        s = s.model_copy(update={"scenario_roots": [*s.scenario_roots, Path(scen_dir)]})
+    s, demo_keys = _with_demo_keys(s, ids)
     _write_stack_file(data_dir, s)
     stack = st.run("start stack", lambda: start_stack(s, log_dir=data_dir / "logs"))
-    clients = make_clients(s)
-    api = ServiceClient("laqa", f"http://{s.host}:{s.port}", timeout_s=s.http_timeout_s)
+    clients = make_clients(s)  # fleet key; each UAV's uploads with that UAV's own key
+    robot = make_clients(s, api_key=demo_keys.robot).qa  # the questions come from a robot
+    api = ServiceClient(
+        "laqa",
+        f"http://{s.host}:{s.port}",
+        timeout_s=s.http_timeout_s,
+        headers={"Authorization": f"Bearer {s.api_key}"},
+    )
     try:
         st.run(
             "ingest M0",
@@ -213,7 +223,7 @@ def run_demo(
             lambda: ingest_uavs(clients.ingestion, fleet, extra, round_id=EVAL_ROUND),
         )
         questions = [_question_dict(q) for q in scenario.questions]
-        st.run("QA (/ask)", lambda: _ask_all(clients.qa, questions, methods, m0, st))
+        st.run("QA (/ask)", lambda: _ask_all(robot, questions, methods, m0, st))
         result = DemoResult(
             data_dir=data_dir,
             round_id=round_id,
@@ -253,8 +263,32 @@ def run_demo(
         return result
     finally:
         clients.close()
+        robot.close()
         api.close()
         stack.stop()
+        _revoke_demo_keys(s, demo_keys)
+
+
+def _with_demo_keys(s: Settings, uav_ids: list[str]) -> tuple[Settings, Any]:
+    """The demo runs with auth on, as any stack should: it issues itself a fleet key (the
+    orchestrator's and the demo's own calls), a robot key (the questions) and one uav key per
+    UAV (its uploads), and the stack gets them through its settings."""
+    from services.auth.bootstrap import issue_stack_keys
+    from services.db.migrate import upgrade
+    from services.db.session import get_engine
+
+    upgrade(s.database_url)
+    keys = issue_stack_keys(get_engine(s), label="laqa demo", uav_ids=uav_ids, robot=True)
+    update = {"auth_enabled": True, "api_key": keys.fleet, "uav_keys": dict(keys.uavs)}
+    return s.model_copy(update=update), keys
+
+
+def _revoke_demo_keys(s: Settings, keys: Any) -> None:
+    """Nobody holds the demo's keys once it ends; revoke them so the directory keeps none."""
+    from services.auth.bootstrap import revoke_stack_keys
+    from services.db.session import get_engine
+
+    revoke_stack_keys(get_engine(s), keys)
 
 
 def _write_stack_file(data_dir: Path, s: Settings) -> None:

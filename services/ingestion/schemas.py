@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Annotated, Any
 
@@ -54,6 +55,69 @@ class UavRead(BaseModel):
     created_at: UtcDatetime | None = None
 
 
+# Request examples shown in the OpenAPI document (tests/api_contract validates each one).
+EXAMPLE_BATCH_FRAMES: list[dict[str, Any]] = [
+    {
+        "index": 0,
+        "time": 12.5,
+        "pose": [105.2, -48.7, 60.0, 0.0, 0.05, 1.571],
+        "caption": "A red pickup truck parked beside a white warehouse; two people at the door.",
+        "payload_bits": 8_000_000,
+    },
+    {
+        "index": 1,
+        "time": 13.0,
+        "pose": [107.9, -48.1, 60.2, 0.0, 0.05, 1.571],
+        "caption": "A blue sedan turning left at the crossroads north of the warehouse.",
+    },
+]
+EXAMPLE_FRAME_UPLOAD: dict[str, Any] = {**EXAMPLE_BATCH_FRAMES[0], "round_id": 0}
+# ``openapi_extra`` of the multipart single-frame upload: the form's ``metadata`` part is a JSON
+# string, so its example cannot come from a model and is attached to the operation instead.
+FRAME_UPLOAD_OPENAPI_EXTRA: dict[str, Any] = {
+    "requestBody": {
+        "content": {
+            "multipart/form-data": {
+                "examples": {
+                    "captioned": {
+                        "summary": "A frame with its caption and no image",
+                        "value": {"metadata": json.dumps(EXAMPLE_FRAME_UPLOAD)},
+                    }
+                }
+            }
+        }
+    }
+}
+
+
+class DetectionIn(BaseModel):
+    """One onboard-detector output: a label and either a pixel box or a ground position.
+
+    A ``box`` is projected onto the ground from the frame's pose and the UAV's
+    ``camera_profile`` (nadir camera with ``width``, ``height``, ``fov_deg``) at upload; a
+    ``position`` is taken as already on the ground, in the memory's frame.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    label: str = Field(min_length=1, max_length=200, examples=["fire truck"])
+    box: list[FiniteFloat] | None = Field(
+        default=None, min_length=4, max_length=4, description="[x_min, y_min, x_max, y_max] px"
+    )
+    position: list[FiniteFloat] | None = Field(
+        default=None, min_length=2, max_length=3, description="[x, y] or [x, y, z], metres"
+    )
+    score: FiniteFloat | None = Field(default=None, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _box_or_position(self) -> DetectionIn:
+        if (self.box is None) == (self.position is None):
+            raise ValueError("a detection needs exactly one of box (pixels) or position (metres)")
+        if self.box is not None and not (self.box[0] <= self.box[2] and self.box[1] <= self.box[3]):
+            raise ValueError("box must be [x_min, y_min, x_max, y_max] with min <= max")
+        return self
+
+
 class FrameMeta(BaseModel):
     """One frame as a UAV describes it (the ``metadata`` part, or one entry of a batch)."""
 
@@ -69,6 +133,11 @@ class FrameMeta(BaseModel):
     caption: str | None = Field(default=None, min_length=1, max_length=4096)
     payload_bits: int | None = Field(
         default=None, ge=0, le=2**62, description="Size of the full frame S (default 8 × image)."
+    )
+    detections: list[DetectionIn] | None = Field(
+        default=None,
+        max_length=100,
+        description="Optional onboard-detector output; `where` answers use its ground positions.",
     )
 
     @model_validator(mode="before")
@@ -99,14 +168,20 @@ class BatchFrame(FrameMeta):
 
 
 class FrameBatchCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"round_id": 0, "frames": EXAMPLE_BATCH_FRAMES}]},
+    )
 
     round_id: int = Field(default=0, ge=0)
     frames: list[BatchFrame] = Field(min_length=1)
 
 
 class PilotBatchCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"round_id": 1, "frames": EXAMPLE_BATCH_FRAMES}]},
+    )
 
     round_id: int = Field(ge=0, description="The collection round these pilots belong to.")
     frames: list[BatchFrame] = Field(min_length=1)

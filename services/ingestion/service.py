@@ -201,8 +201,9 @@ def ingest_frames(
     row (``created=False``); one that disagrees with it is a 409. Commits twice (see the module
     docstring): the caller's commit at the edge then has nothing left to do.
     """
-    get_uav(session, uav_id)
+    uav = get_uav(session, uav_id)
     shas = validate_frames(items, ctx.settings)
+    ground = _ground_detections(uav, items)  # boxes projected before anything is written
 
     if idempotency_key is not None:
         keyed = session.scalars(
@@ -240,7 +241,7 @@ def ingest_frames(
 
     outcomes: list[FrameOutcome] = []
     new_frames: list[Frame] = []
-    for item, sha in zip(items, shas, strict=True):
+    for item, sha, dets in zip(items, shas, ground, strict=True):
         old = existing.get(item.meta.index)
         if old is not None:
             outcomes.append(FrameOutcome(old, False))
@@ -267,6 +268,7 @@ def ingest_frames(
             status="pending",
             attempts=0,
             idempotency_key=idempotency_key if len(items) == 1 else None,
+            detections=dets or None,
         )
         new_frames.append(frame)
         outcomes.append(FrameOutcome(frame, True))
@@ -289,6 +291,24 @@ def ingest_frames(
     if to_write:
         _complete(session, ctx, to_write)
     return outcomes
+
+
+def _ground_detections(uav: Uav, items: Sequence[FrameInput]) -> list[list[dict[str, Any]]]:
+    """Each frame's detections with ground positions (boxes projected with the UAV's camera).
+
+    They travel to the vector store with the frame's record (the memory the QA agent reads).
+    Raises InvalidInput naming the frame when a box cannot be projected.
+    """
+    from services.qa.projection import camera_intrinsics, ground_detections
+
+    out: list[list[dict[str, Any]]] = []
+    for item in items:
+        dets = [d.model_dump() for d in item.meta.detections or ()]
+        needs_camera = any(d.get("box") is not None for d in dets)
+        intrinsics = camera_intrinsics(uav.camera_profile) if needs_camera else None
+        where = f"{item.field}.detections"
+        out.append(ground_detections(dets, item.meta.pose, intrinsics, field=where))
+    return out
 
 
 def _add_membership(
@@ -317,7 +337,7 @@ def _add_membership(
     return need
 
 
-def _memberships(session: Session, ids: Sequence[int]) -> tuple[dict[int, int], dict[int, int]]:
+def memberships(session: Session, ids: Sequence[int]) -> tuple[dict[int, int], dict[int, int]]:
     """``(global round by frame id, latest pilot round by frame id)``."""
     global_round = dict(
         session.execute(select(Memory.frame_id, Memory.round_id).where(Memory.frame_id.in_(ids)))
@@ -375,10 +395,14 @@ def _run_captioner(captioner: Any, image: bytes) -> tuple[str, str]:
 
 
 def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> RetryReport:
-    """Caption, embed and upsert ``frames``; record success or the error on each; commit."""
+    """Caption, embed and upsert ``frames``; record success or the error on each; commit.
+
+    Detections come from the SQL row too, so every later write of a frame's vector (a retry,
+    a new membership, a repair) carries them.
+    """
     report = RetryReport(attempted=len(frames))
     ids = [f.id for f in frames]
-    global_round, pilot_round = _memberships(session, ids)
+    global_round, pilot_round = memberships(session, ids)
     errors = _caption_missing(ctx, frames)
     ready = [f for f in frames if f.id not in errors]
     if ready:
@@ -427,6 +451,7 @@ def _record(frame: Frame, round_no: int, vec: np.ndarray) -> MemoryRecord:
         yaw=frame.yaw,
         caption=frame.caption or "",
         embedding=vec,
+        detections=frame.detections or (),
     )
 
 

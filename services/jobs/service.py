@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import uuid
 from dataclasses import dataclass
-from datetime import UTC, datetime, timedelta
+from datetime import timedelta
 from typing import Any
 
 from sqlalchemy import select, update
@@ -18,11 +18,7 @@ from sqlalchemy.orm import Session
 
 from services.errors import Conflict, NotFound
 from services.jobs.models import TERMINAL_STATES, Job
-
-
-def utcnow() -> datetime:
-    """Naive UTC, so SQLite and PostgreSQL columns compare the same way."""
-    return datetime.now(UTC).replace(tzinfo=None)
+from services.timeutil import naive_utcnow as utcnow  # naive UTC, as the tables store it
 
 
 class JobLost(Exception):

@@ -217,6 +217,34 @@ def json_loop(
     )
 
 
+def complete_json_with(
+    generate: Callable[[list[Message], int, float], Generation],
+    messages: str | Sequence[Message],
+    schema: dict[str, Any],
+    *,
+    name: str,
+    max_tokens: int,
+    temperature: float,
+    schema_hint: bool,
+    max_attempts: int,
+    stats: LLMStats,
+) -> dict[str, Any]:
+    """``complete_json`` of every backend: check the request, add the schema hint, run the
+    repair loop over ``generate(messages, max_tokens, temperature)``."""
+    check_sampling(max_tokens, temperature)
+    convo = check_messages(messages)
+    if schema_hint:
+        convo = with_json_instruction(convo, schema, name)
+    return json_loop(
+        lambda msgs: generate(msgs, max_tokens, float(temperature)),
+        convo,
+        schema=schema,
+        name=name,
+        max_attempts=max_attempts,
+        stats=stats,
+    )
+
+
 class Slots:
     """``N_inf`` inference slots: at most ``n`` requests in flight per backend instance."""
 

@@ -26,6 +26,20 @@ class ServerRejected(InvalidInput):
         self.body = body
 
 
+def openai_client(
+    api_key: str, timeout_s: float, *, max_connections: int | None = None
+) -> httpx.Client:
+    """The HTTP client of a chat-completions backend: bearer key, a connect timeout of at most
+    10 s (a dead host fails fast, a slow generation still gets ``timeout_s``)."""
+    headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+    limits = httpx.Limits(max_connections=max_connections) if max_connections else None
+    return httpx.Client(
+        timeout=httpx.Timeout(timeout_s, connect=min(timeout_s, 10.0)),
+        headers=headers,
+        **({"limits": limits} if limits else {}),
+    )
+
+
 def post_json(
     client: httpx.Client,
     url: str,

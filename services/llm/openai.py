@@ -23,12 +23,11 @@ from services.llm.base import (
     Slots,
     check_messages,
     check_sampling,
-    json_loop,
+    complete_json_with,
     timed,
-    with_json_instruction,
 )
 from services.llm.errors import InvalidLLMOutput
-from services.llm.http import ServerRejected, chat_choice, post_json
+from services.llm.http import ServerRejected, chat_choice, openai_client, post_json
 from services.llm.jsonrepair import JSONRepairError, extract_json_object
 
 JsonMode = Literal["json_schema", "json_object", "none"]
@@ -67,12 +66,7 @@ class OpenAIBackend:
         self.schema_hint = schema_hint
         self.stats = LLMStats()
         self.slots = Slots(concurrency)
-        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
-        self._client = httpx.Client(
-            timeout=httpx.Timeout(timeout_s, connect=min(timeout_s, 10.0)),
-            headers=headers,
-            limits=httpx.Limits(max_connections=max(concurrency, 1) + 2),
-        )
+        self._client = openai_client(api_key, timeout_s, max_connections=max(concurrency, 1) + 2)
 
     @classmethod
     def from_settings(cls, settings: Settings | None = None) -> OpenAIBackend:
@@ -176,16 +170,16 @@ class OpenAIBackend:
         max_tokens: int = 512,
         temperature: float = 0.0,
     ) -> dict[str, Any]:
-        check_sampling(max_tokens, temperature)
-        convo = check_messages(messages)
-        if self.schema_hint:
-            convo = with_json_instruction(convo, schema, name)
-        sampling = {"max_tokens": max_tokens, "temperature": float(temperature)}
-        return json_loop(
-            lambda msgs: self._json_request(msgs, schema, name, sampling),
-            convo,
-            schema=schema,
+        return complete_json_with(
+            lambda msgs, n, t: self._json_request(
+                msgs, schema, name, {"max_tokens": n, "temperature": t}
+            ),
+            messages,
+            schema,
             name=name,
+            max_tokens=max_tokens,
+            temperature=temperature,
+            schema_hint=self.schema_hint,
             max_attempts=self.max_attempts,
             stats=self.stats,
         )

@@ -71,6 +71,31 @@ class MemoryRetriever:
         vec = self.embedder.encode_one(query)
         return self.store.search_text(self.collection, vec, k=k, filters=self._filters(filters))
 
+    def search_text_many(
+        self, queries: Sequence[str], *, k: int, filters: MemoryFilter | None = None
+    ) -> list[list[MemoryHit]]:
+        """Top-``k`` for each query, embedded in one batch and searched in one Milvus call."""
+        if not queries or any(not isinstance(q, str) or not q.strip() for q in queries):
+            raise InvalidInput("queries must be non-empty strings", details={"field": "queries"})
+        self.calls += 1
+        encode = getattr(self.embedder, "encode", None)
+        if encode is not None:
+            vecs = list(encode(list(queries)))
+        else:
+            vecs = [self.embedder.encode_one(q) for q in queries]
+        return self.store.search_text_many(
+            self.collection, vecs, k=k, filters=self._filters(filters)
+        )
+
+    def search_time_windows(
+        self, windows: Sequence[tuple[str, float, float]], *, limit: int
+    ) -> list[MemoryHit]:
+        """Frames in any of the ``(uav_id, t0, t1)`` windows, in one query."""
+        self.calls += 1
+        return self.store.search_time_windows(
+            self.collection, windows, limit=limit, filters=self._filters(None)
+        )
+
     def search_position(
         self,
         xyz: Sequence[float],

@@ -48,6 +48,8 @@ class MemoryRecord:
     yaw: float
     caption: str
     embedding: Sequence[float] | np.ndarray = field(repr=False, default=())
+    # ground-projected detector output: [{"label", "position": [x, y, z], "score"?}]
+    detections: Sequence[dict[str, Any]] = ()
 
     @property
     def pose(self) -> list[float]:
@@ -69,6 +71,7 @@ class MemoryRecord:
         pose: Sequence[float],
         caption: str,
         embedding: Sequence[float] | np.ndarray,
+        detections: Sequence[dict[str, Any]] = (),
     ) -> MemoryRecord:
         """Build a record from a 6-D pose ``[x, y, z, roll, pitch, yaw]`` as frames carry it."""
         if len(pose) != 6:
@@ -90,6 +93,7 @@ class MemoryRecord:
             yaw=yaw,
             caption=caption,
             embedding=embedding,
+            detections=detections,
         )
 
 
@@ -115,6 +119,7 @@ class MemoryHit:
     caption: str
     score: float
     source: HitSource
+    detections: Sequence[dict[str, Any]] = ()
 
     @property
     def pose(self) -> list[float]:

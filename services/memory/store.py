@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -70,6 +70,7 @@ class MemoryStore:
         self.prefix = prefix
         self.retry_s = retry_s
         self.timeout_s = timeout_s
+        self._with_detections: dict[str, bool] = {}  # collection name -> has the JSON field
 
     # --- names and schema ------------------------------------------------------------------
     def name(self, collection: Collection) -> str:
@@ -92,6 +93,7 @@ class MemoryStore:
         schema.add_field("caption", DataType.VARCHAR, max_length=MAX_CAPTION_BYTES)
         schema.add_field("embedding", DataType.FLOAT_VECTOR, dim=self.dim)
         schema.add_field("position", DataType.FLOAT_VECTOR, dim=3)
+        schema.add_field("detections", DataType.JSON)  # ground-projected detector output
         return schema
 
     def _index_params(self) -> Any:
@@ -117,8 +119,28 @@ class MemoryStore:
                 self._check_dim(name)
             self._call(self.client.load_collection, name)
 
+    def _has_detections(self, name: str) -> bool:
+        """Whether ``name`` has the ``detections`` field (collections made before it do not).
+
+        Milvus Lite cannot add a field to an existing collection, so an old memory keeps
+        working without detections (answers fall back to observer poses) instead of failing.
+        """
+        known = self._with_detections.get(name)
+        if known is None:
+            desc = self._call(self.client.describe_collection, name)
+            known = any(f.get("name") == "detections" for f in desc.get("fields", []))
+            self._with_detections[name] = known
+        return known
+
+    def _output_fields(self, name: str, *, with_id: bool = True) -> list[str]:
+        fields = [f for f in SCALAR_FIELDS if with_id or f != "id"]
+        return [*fields, "detections"] if self._has_detections(name) else fields
+
     def _check_dim(self, name: str) -> None:
         desc = self._call(self.client.describe_collection, name)
+        self._with_detections[name] = any(
+            f.get("name") == "detections" for f in desc.get("fields", [])
+        )
         for f in desc.get("fields", []):
             if f.get("name") == "embedding":
                 dim = int(f.get("params", {}).get("dim", 0))
@@ -135,6 +157,7 @@ class MemoryStore:
             name = self.name(collection)
             if self._call(self.client.has_collection, name):
                 self._call(self.client.drop_collection, name)
+            self._with_detections.pop(name, None)
 
     # --- writes ----------------------------------------------------------------------------
     def upsert(self, collection: Collection, records: Iterable[MemoryRecord]) -> int:
@@ -145,8 +168,11 @@ class MemoryStore:
         """
         name = self.name(collection)
         rows: dict[int, dict[str, Any]] = {}
+        with_dets = self._has_detections(name)
         for i, rec in enumerate(records):
             row = self._row(rec, i)
+            if with_dets:
+                row["detections"] = _detections(rec.detections, f"records[{i}].detections")
             rows[row["id"]] = row
         batch = list(rows.values())
         for start in range(0, len(batch), UPSERT_BATCH):
@@ -229,10 +255,51 @@ class MemoryStore:
             self.client.get,
             self.name(collection),
             ids=ids,
-            output_fields=[*SCALAR_FIELDS, "embedding"],
+            output_fields=[*self._output_fields(self.name(collection)), "embedding"],
         )
         by_id = {int(r["id"]): _record(r) for r in rows}
         return [by_id[i] for i in ids if i in by_id]
+
+    def has_collection(self, collection: Collection) -> bool:
+        """Whether the collection exists (a check must not create it as a side effect)."""
+        return bool(self._call(self.client.has_collection, self.name(collection)))
+
+    def scan(
+        self,
+        collection: Collection,
+        *,
+        output_fields: Sequence[str] = SCALAR_FIELDS,
+        batch_size: int = 4096,
+    ) -> Iterator[list[dict[str, Any]]]:
+        """Every row of ``collection`` (no embeddings), one page of ``batch_size`` at a time.
+
+        For whole-memory passes (``laqa doctor``) past the 16384-row cap of :meth:`query`;
+        each page is fetched through the same retry / error translation as every other call.
+        """
+        name = self.name(collection)
+        fields = list(dict.fromkeys(["id", *output_fields]))
+        it = self._call(
+            self.client.query_iterator, name, batch_size=batch_size, filter="", output_fields=fields
+        )
+        try:
+            while page := self._call(lambda: it.next()):
+                yield page
+        finally:
+            it.close()
+
+    def existing_ids(self, collection: Collection, ids: Sequence[int]) -> set[int]:
+        """Which of ``ids`` have a row in ``collection`` (chunked primary-key lookups)."""
+        out: set[int] = set()
+        ids = [int(i) for i in ids]
+        for start in range(0, len(ids), UPSERT_BATCH):
+            rows = self._call(
+                self.client.get,
+                self.name(collection),
+                ids=ids[start : start + UPSERT_BATCH],
+                output_fields=["id"],
+            )
+            out.update(int(r["id"]) for r in rows)
+        return out
 
     def count(self, collection: Collection, filters: MemoryFilter | None = None) -> int:
         expr = filters.to_expr() if filters else ""
@@ -262,7 +329,9 @@ class MemoryStore:
                 f"offset + limit must be at most {MAX_K}", details={"field": "offset"}
             )
         expr = filters.to_expr() if filters else ""
-        fields = [*SCALAR_FIELDS, "embedding"] if with_embeddings else list(SCALAR_FIELDS)
+        fields = self._output_fields(self.name(collection))
+        if with_embeddings:
+            fields.append("embedding")
         rows = self._call(
             self.client.query,
             self.name(collection),
@@ -286,6 +355,30 @@ class MemoryStore:
         vec = self._vector(query_vec, self.dim, "query_vec")
         rows = self._search(collection, "embedding", vec, k, filters)
         return [_hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
+
+    def search_text_many(
+        self,
+        collection: Collection,
+        query_vecs: Sequence[Sequence[float]] | np.ndarray,
+        *,
+        k: int,
+        filters: MemoryFilter | None = None,
+    ) -> list[list[MemoryHit]]:
+        """:meth:`search_text` for several query vectors in one Milvus call, one list each.
+
+        A Milvus Lite search pays a per-row pass over the whole collection on every call
+        (measured: most of a top-5 over 100k rows), whatever the number of query vectors, so
+        an agent that knows its rephrasings up front asks them together.
+        """
+        k = _check_k(k, "k")
+        vecs = [self._vector(v, self.dim, f"query_vecs[{i}]") for i, v in enumerate(query_vecs)]
+        if not vecs:
+            return []
+        res = self._search_many(collection, "embedding", vecs, k, filters)
+        return [
+            [_hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
+            for rows in res
+        ]
 
     def search_position(
         self,
@@ -338,7 +431,11 @@ class MemoryStore:
         # One query serves the usual short window; only a window holding more rows than one
         # query may return is scanned (each Milvus Lite scalar call costs a full pass).
         rows = self._call(
-            self.client.query, name, filter=expr, output_fields=list(SCALAR_FIELDS), limit=MAX_K
+            self.client.query,
+            name,
+            filter=expr,
+            output_fields=self._output_fields(name),
+            limit=MAX_K,
         )
         if len(rows) >= MAX_K:
             rows = self._scan(name, expr, ["id", "time"])
@@ -346,8 +443,45 @@ class MemoryStore:
         rows = rows[:k]
         if rows and "caption" not in rows[0]:
             chosen = [int(r["id"]) for r in rows]
-            rows = self._call(self.client.get, name, ids=chosen, output_fields=list(SCALAR_FIELDS))
+            rows = self._call(
+                self.client.get, name, ids=chosen, output_fields=self._output_fields(name)
+            )
         hits = [_hit(r, 1.0 / (1.0 + abs(float(r["time"]) - centre)), "time") for r in rows]
+        hits.sort(key=lambda h: (h.time, h.id))
+        return hits
+
+    def search_time_windows(
+        self,
+        collection: Collection,
+        windows: Sequence[tuple[str, float, float]],
+        *,
+        limit: int = MAX_K,
+        filters: MemoryFilter | None = None,
+    ) -> list[MemoryHit]:
+        """Frames of ``(uav_id, t0, t1)`` windows (any of them), in one query, time-ordered.
+
+        The QA agent checks several sightings' neighbourhoods at once; one query with an OR of
+        windows costs one pass over the collection instead of one per window. Score is 1.
+        """
+        limit = _check_k(limit, "limit")
+        parts = []
+        for uav, t0, t1 in windows:
+            w = MemoryFilter(uav_ids=[uav], time_window=(t0, t1))
+            parts.append(f"({w.to_expr()})")
+        if not parts:
+            return []
+        expr = " or ".join(parts)
+        base = filters.to_expr() if filters else ""
+        if base:
+            expr = f"({base}) and ({expr})"
+        rows = self._call(
+            self.client.query,
+            self.name(collection),
+            filter=expr,
+            output_fields=self._output_fields(self.name(collection)),
+            limit=limit,
+        )
+        hits = [_hit(r, 1.0, "time") for r in rows]
         hits.sort(key=lambda h: (h.time, h.id))
         return hits
 
@@ -368,9 +502,30 @@ class MemoryStore:
             anns_field=field,
             filter=expr,
             limit=k,
-            output_fields=[f for f in SCALAR_FIELDS if f != "id"],
+            output_fields=self._output_fields(self.name(collection), with_id=False),
         )
         return list(res[0]) if res else []
+
+    def _search_many(
+        self,
+        collection: Collection,
+        field: str,
+        vecs: list[list[float]],
+        k: int,
+        filters: MemoryFilter | None,
+    ) -> list[list[dict[str, Any]]]:
+        expr = filters.to_expr() if filters else ""
+        res = self._call(
+            self.client.search,
+            self.name(collection),
+            data=vecs,
+            anns_field=field,
+            filter=expr,
+            limit=k,
+            output_fields=self._output_fields(self.name(collection), with_id=False),
+        )
+        out = [list(r) for r in res] if res else []
+        return out + [[] for _ in range(len(vecs) - len(out))]
 
     def _scan(self, name: str, expr: str, output_fields: list[str]) -> list[dict[str, Any]]:
         """Every row matching ``expr`` (only ``output_fields``), past the 16384-row query cap."""
@@ -455,8 +610,42 @@ def _record(row: dict[str, Any]) -> MemoryRecord:
     return MemoryRecord(
         **{f: row[f] for f in SCALAR_FIELDS},
         embedding=() if emb is None else np.asarray(emb, dtype=np.float32),
+        detections=row.get("detections") or (),
     )
 
 
 def _hit(row: dict[str, Any], score: float, source: Any) -> MemoryHit:
-    return MemoryHit(**{f: row[f] for f in SCALAR_FIELDS}, score=score, source=source)
+    return MemoryHit(
+        **{f: row[f] for f in SCALAR_FIELDS},
+        score=score,
+        source=source,
+        detections=row.get("detections") or (),
+    )
+
+
+MAX_DETECTIONS = 100
+
+
+def _detections(value: Any, where: str) -> list[dict[str, Any]]:
+    """Validated detections for the JSON field: label, finite [x, y, z] position, score."""
+    items = list(value or ())
+    if len(items) > MAX_DETECTIONS:
+        raise InvalidInput(
+            f"{where} has {len(items)} entries, over {MAX_DETECTIONS}", details={"field": where}
+        )
+    out = []
+    for j, det in enumerate(items):
+        if not isinstance(det, dict) or not str(det.get("label", "")).strip():
+            raise InvalidInput(f"{where}[{j}] needs a label", details={"field": where})
+        pos = det.get("position")
+        if not isinstance(pos, list | tuple) or not 2 <= len(pos) <= 3:
+            raise InvalidInput(f"{where}[{j}].position must be [x, y, z]", details={"field": where})
+        xyz = [_finite(v, f"{where}[{j}].position") for v in pos]
+        row: dict[str, Any] = {
+            "label": str(det["label"])[:200],
+            "position": xyz + [0.0] * (3 - len(xyz)),
+        }
+        if det.get("score") is not None:
+            row["score"] = _finite(det["score"], f"{where}[{j}].score")
+        out.append(row)
+    return out

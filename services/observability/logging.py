@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import sys
 from datetime import UTC, datetime
@@ -40,6 +39,8 @@ _SECRET_TEXT = [
         r"\1\2" + REDACTED,
     ),
     (re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://[^:/\s@]+:)[^@\s/]+@"), r"\1" + REDACTED + "@"),
+    # A LAQA API key anywhere (services/auth/keys.py): keep the public id, mask the secret.
+    (re.compile(r"\b(laqa_[0-9a-f]{12}_)[A-Za-z0-9_-]{20,}"), r"\1" + REDACTED),
 ]
 # LogRecord attributes that are not user extras.
 _RECORD_FIELDS = set(vars(logging.LogRecord("", 0, "", 0, "", None, None))) | {
@@ -56,7 +57,7 @@ def is_secret_key(key: str) -> bool:
 
 # One cheap search decides whether the three substitutions are needed at all (most log text,
 # e.g. an access line, has none of these words): it keeps a log line in the microseconds.
-_MAYBE_SECRET = re.compile(r"(?i)bearer|basic|key|token|secret|passw|://")
+_MAYBE_SECRET = re.compile(r"(?i)bearer|basic|key|token|secret|passw|://|laqa_")
 
 
 def redact_text(text: str) -> str:
@@ -145,8 +146,12 @@ def configure_logging(
     printed twice under uvicorn), never the application's root logging.
     """
     logger = logging.getLogger(ROOT_LOGGER)
-    level = (level or os.environ.get("LAQA_LOG_LEVEL") or "INFO").upper()
-    fmt = (fmt or os.environ.get("LAQA_LOG_FORMAT") or "json").lower()
+    if level is None or fmt is None:
+        from services.config import get_settings
+
+        settings = get_settings()
+        level, fmt = level or settings.log_level, fmt or settings.log_format
+    level, fmt = level.upper(), fmt.lower()
     formatter: logging.Formatter = TextFormatter() if fmt == "text" else JsonFormatter()
     target = stream or sys.stderr
     handler = next((h for h in logger.handlers if getattr(h, "_laqa", False)), None)
@@ -182,9 +187,11 @@ def log_request(
     client: str | None = None,
     service: str | None = None,
     quiet: bool = False,
+    key_id: str | None = None,
 ) -> None:
     """The one access line per request: error level for 5xx (alerts key on it), debug level
-    for ``quiet`` ones (probes, scrapes), info otherwise."""
+    for ``quiet`` ones (probes, scrapes), info otherwise. ``key_id`` (the public id of the API
+    key that authenticated the request, never the secret) says who did it."""
     level = logging.ERROR if status >= 500 else logging.DEBUG if quiet else logging.INFO
     logger = logging.getLogger(ACCESS_LOGGER)
     if not logger.isEnabledFor(level):
@@ -212,6 +219,7 @@ def log_request(
             "request_id": request_id,
             "client": client,
             "service": service,
+            **({"key_id": key_id} if key_id else {}),
             "_laqa_clean": True,
         },
     )

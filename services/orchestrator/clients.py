@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import random
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,10 +23,12 @@ from services.errors import (
     AppError,
     BackendUnavailable,
     Conflict,
+    Forbidden,
     InvalidInput,
     NotFound,
     PayloadTooLarge,
     RateLimited,
+    Unauthorized,
 )
 
 RETRY_STATUSES = frozenset({429, 502, 503, 504})
@@ -35,6 +38,8 @@ _ERRORS_BY_STATUS: dict[int, type[AppError]] = {
     413: PayloadTooLarge,
     422: InvalidInput,
     400: InvalidInput,
+    401: Unauthorized,
+    403: Forbidden,
     429: RateLimited,
     503: BackendUnavailable,
 }
@@ -107,8 +112,15 @@ class ServiceClient:
         """Send one request with retries; returns the decoded JSON body (None when empty).
 
         Retrying a POST is safe here because every endpoint the orchestrator calls is
-        idempotent (ingestion by ``(uav_id, index)``, exams cached by pilot set, solves pure).
+        idempotent (ingestion by ``(uav_id, index)``, exams cached by pilot set, solves pure);
+        on top of that each POST carries one ``Idempotency-Key`` for all its tries, so a retry
+        after a lost response gets the first response back instead of running again, and a
+        409 "in progress" with ``Retry-After`` (the first try still runs) is waited out.
         """
+        if method.upper() == "POST" and not any(
+            k.lower() == "idempotency-key" for k in (headers or {})
+        ):
+            headers = {**(headers or {}), "Idempotency-Key": uuid.uuid4().hex}
         last: str = ""
         for attempt in range(self.retries + 1):
             self.attempts_made += 1
@@ -127,7 +139,8 @@ class ServiceClient:
             else:
                 if resp.status_code < 400:
                     return resp.json() if resp.content else None
-                if resp.status_code not in self.retry_statuses:
+                in_progress = resp.status_code == 409 and "retry-after" in resp.headers
+                if resp.status_code not in self.retry_statuses and not in_progress:
                     raise _remote_error(self.service, resp)
                 last = f"HTTP {resp.status_code}: {resp.text[:200]}"
             if attempt < self.retries:
@@ -146,10 +159,17 @@ class IngestionClient(ServiceClient):
 
     retry_statuses: frozenset[int] = RETRY_STATUSES | {409}
     batch_timeout_s: float = 180.0
+    # UAV id -> that UAV's own (uav-role) key: a simulated UAV uploads as itself, as a real one
+    # would; UAVs without one go with the client's key (a fleet key may upload for any UAV).
+    uav_keys: dict[str, str] = field(default_factory=dict, repr=False)
+
+    def _as_uav(self, uav_id: str) -> dict[str, str] | None:
+        key = self.uav_keys.get(uav_id)
+        return {"Authorization": f"Bearer {key}"} if key else None
 
     def register_uav(self, uav_id: str, *, platform: str, camera_profile: dict[str, Any]) -> Any:
         body = {"id": uav_id, "platform": platform, "camera_profile": camera_profile}
-        return self.request("POST", "/uavs", json=body)
+        return self.request("POST", "/uavs", json=body, headers=self._as_uav(uav_id))
 
     def post_frames(
         self, uav_id: str, frames: list[dict[str, Any]], *, round_id: int
@@ -157,14 +177,17 @@ class IngestionClient(ServiceClient):
         body = {"round_id": round_id, "frames": frames}
         path = f"/uavs/{uav_id}/frames/batch"
         t = max(self.timeout_s, self.batch_timeout_s)
-        return self.request("POST", path, json=body, timeout_s=t)["frames"]
+        out = self.request("POST", path, json=body, timeout_s=t, headers=self._as_uav(uav_id))
+        return out["frames"]
 
     def post_pilots(
         self, uav_id: str, frames: list[dict[str, Any]], *, round_id: int
     ) -> list[dict[str, Any]]:
         body = {"round_id": round_id, "frames": frames}
         t = max(self.timeout_s, self.batch_timeout_s)
-        out = self.request("POST", f"/uavs/{uav_id}/pilots", json=body, timeout_s=t)
+        out = self.request(
+            "POST", f"/uavs/{uav_id}/pilots", json=body, timeout_s=t, headers=self._as_uav(uav_id)
+        )
         return out.get("frames", out) if isinstance(out, dict) else out
 
 
@@ -230,7 +253,9 @@ def make_clients(settings: Settings | None = None, *, api_key: str | None = None
     headers = {"Authorization": f"Bearer {key}"} if key else {}
     common = {"timeout_s": s.http_timeout_s, "retries": s.http_retries, "headers": headers}
     return Clients(
-        ingestion=IngestionClient("ingestion", s.ingestion_url, **common),
+        ingestion=IngestionClient(
+            "ingestion", s.ingestion_url, uav_keys=dict(getattr(s, "uav_keys", {})), **common
+        ),
         gae=GaeClient("gae", s.gae_url, **common),
         allocation=AllocationClient("allocation", s.allocation_url, **common),
         # /ask has its own per-question timeout; wait for it rather than cut it short

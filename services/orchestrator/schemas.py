@@ -8,6 +8,29 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Finite = {"allow_inf_nan": False}
 
+# Request examples shown in the OpenAPI document (tests/api_contract validates each one).
+EXAMPLE_GAINS = [[1e-9, 2e-12, 1e-12], [3e-12, 8e-10, 2e-12], [1e-12, 4e-12, 6e-10]]
+EXAMPLE_ROUND: dict[str, Any] = {
+    "uavs": [
+        {"id": "uav-01", "payload_bits": 1.68e9, "frames_total": 210},
+        {"id": "uav-02", "payload_bits": 1.2e9, "frames_total": 150},
+        {"id": "uav-03", "payload_bits": 2.0e9, "frames_total": 250},
+    ],
+    "channel": {"gains": EXAMPLE_GAINS},
+    "budgets": {"bandwidth_hz": 1e7, "deadline_s": 600, "p_max_w": 0.1, "p_sum_w": 0.3},
+    "solver": "pso",
+    "exam": {"questions_per_uav": 10, "pilots_per_uav": 10},
+}
+EXAMPLE_SCENARIO_ROUND: dict[str, Any] = {
+    "fleet": {"kind": "scenario", "scenario_dir": "/srv/laqa/scenarios/town04", "uav_limit": 6},
+    "solver": "exact",
+}
+EXAMPLE_CHANNEL_UPDATE: dict[str, Any] = {
+    "at_s": 120.0,
+    "channel": {"gains": [[8e-10, 2e-12, 1e-12], [3e-12, 9e-10, 2e-12], [1e-12, 4e-12, 2e-10]]},
+    "eta_prior": {"uav-01": 0.5, "uav-02": 0.3, "uav-03": 0.2},
+}
+
 
 class Budgets(BaseModel):
     """Communication budgets of the round (paper §II-B); defaults are the Town04 setting."""
@@ -103,7 +126,11 @@ class FleetSpec(BaseModel):
 class RoundCreate(BaseModel):
     """``POST /rounds``: the candidates, their channel, the budgets and the solver."""
 
-    model_config = ConfigDict(extra="forbid", **Finite)
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [EXAMPLE_ROUND, EXAMPLE_SCENARIO_ROUND]},
+        **Finite,
+    )
 
     uavs: list[UavCandidate] | None = Field(
         None, description="candidates; a scenario fleet defaults to all its UAVs"
@@ -210,7 +237,9 @@ class ChannelUpdate(BaseModel):
     """``POST /rounds/{id}/channel``: new channel state (fast time scale) and/or a new η prior
     (task change, slow time scale)."""
 
-    model_config = ConfigDict(extra="forbid", **Finite)
+    model_config = ConfigDict(
+        extra="forbid", json_schema_extra={"examples": [EXAMPLE_CHANNEL_UPDATE]}, **Finite
+    )
 
     at_s: float = Field(0.0, ge=0, description="mission time of this channel state")
     channel: ChannelSpec | None = None

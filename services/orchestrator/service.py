@@ -38,13 +38,14 @@ _threads: dict[int, threading.Thread] = {}
 _threads_lock = threading.Lock()
 
 
-def create_round(session: Session, *, body: RoundCreate) -> int:
+def create_round(session: Session, *, body: RoundCreate, settings: Settings | None = None) -> int:
     """Validate the request against its fleet and persist the round (state ``created``)."""
+    settings = settings or get_settings()
     params = body.model_dump(mode="json", exclude={"start"})
     candidates: list[dict[str, Any]]
     if body.fleet.kind == "scenario":
         fleet = ScenarioFleet(
-            root=_dir(body.fleet.scenario_dir),
+            root=_dir(body.fleet.scenario_dir, settings),
             frame_limit=body.fleet.frame_limit,
             uav_limit=body.fleet.uav_limit,
         )
@@ -95,10 +96,18 @@ def create_round(session: Session, *, body: RoundCreate) -> int:
     return rounds.create(session, params=params, uavs=candidates)
 
 
-def _dir(path: str | None) -> Any:
+def _dir(path: str | None, settings: Settings) -> Any:
+    """The scenario directory, only inside ``scenario_roots`` (default: the data dir)."""
     from pathlib import Path
 
-    p = Path(path or "")
+    p = Path(path or "").resolve()
+    roots = [Path(r).resolve() for r in (settings.scenario_roots or [settings.data_dir])]
+    if not any(p.is_relative_to(r) for r in roots):
+        raise InvalidInput(
+            f"fleet.scenario_dir: {path} is outside the directories this server reads scenarios "
+            "from (setting scenario_roots; default the data dir)",
+            details={"field": "fleet.scenario_dir"},
+        )
     if not (p / "manifest.json").is_file():
         raise InvalidInput(
             f"fleet.scenario_dir: {path} is not a scenario directory (no manifest.json)",

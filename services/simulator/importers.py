@@ -1,4 +1,4 @@
-"""Real flight logs into the scenario format: a folder of images plus poses (TUM, COLMAP, CSV).
+"""Real flight logs into the scenario format: images plus poses (TUM, COLMAP, CSV, ROS bags).
 
 The output is the same directory the simulator writes (``manifest.json``, ``uavs.json``,
 ``frames.jsonl``, ``images/``), without ground truth or questions, and with ``caption: null`` on
@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import math
 import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -345,3 +346,68 @@ def import_flight_log(
             f"format must be tum, colmap or csv; got {fmt!r}", details={"field": "format"}
         )
     return write_import(rows, out, source=fmt, fov_deg=fov_deg, report=report)
+
+
+def read_rosbag(
+    bag: Path,
+    tmp_dir: Path,
+    *,
+    uav_id: str,
+    image_topic: str | None,
+    pose_topic: str | None,
+    max_dt_s: float,
+    align: str,
+    report: ImportReport,
+) -> list[_Row]:
+    """Rows of a ROS 1 / ROS 2 bag; decoded images are written under ``tmp_dir`` first."""
+    from services.simulator import rosbag
+
+    rosbag.check_alignment(align, max_dt_s)
+    rows: list[_Row] = []
+    messages = rosbag.read_bag(
+        bag, image_topic=image_topic, pose_topic=pose_topic, skipped=report.skipped
+    )
+    for n, (img, track) in enumerate(messages):
+        got = track.at(img.time, max_dt_s=max_dt_s, align=align)  # type: ignore[arg-type]
+        if isinstance(got, str):
+            report.skipped.append((img.label, got))
+            continue
+        position, (qx, qy, qz, qw) = got
+        path = tmp_dir / f"{n:06d}{img.suffix}"
+        path.write_bytes(img.data)
+        rows.append(
+            _Row(uav_id, img.time, [*map(float, position), *quat_to_rpy(qw, qx, qy, qz)], path)
+        )
+    return rows
+
+
+def import_rosbag(
+    bag: str | Path,
+    out_dir: str | Path,
+    *,
+    uav_id: str = "uav-01",
+    image_topic: str | None = None,
+    pose_topic: str | None = None,
+    max_dt_s: float = 0.05,
+    align: str = "nearest",
+    fov_deg: float = 90.0,
+) -> ImportReport:
+    """Import one UAV's ROS 1 ``.bag`` file or ROS 2 bag directory into a scenario directory.
+
+    The topics default to the bag's only image topic and only pose topic (a 422 lists the
+    candidates when there are several).
+    """
+    out = Path(out_dir)
+    report = ImportReport(out_dir=out)
+    with tempfile.TemporaryDirectory(prefix="laqa-rosbag-") as tmp:
+        rows = read_rosbag(
+            Path(bag),
+            Path(tmp),
+            uav_id=uav_id,
+            image_topic=image_topic,
+            pose_topic=pose_topic,
+            max_dt_s=max_dt_s,
+            align=align,
+            report=report,
+        )
+        return write_import(rows, out, source="rosbag", fov_deg=fov_deg, report=report)

@@ -234,7 +234,9 @@ def test_a_whole_collection_round_through_generated_clients_only(
     from services.demo.pipeline import simulate
     from services.orchestrator.fleet import ScenarioFleet, frame_body
 
-    scen = simulate(tmp_path / "scenario", seed=11, uavs=3, frames=FRAMES)
+    # inside the server's data dir: the only place it reads scenarios from by default
+    scen_root = Path(stack.settings.data_dir) / "scenarios" / tmp_path.name
+    scen = simulate(scen_root, seed=11, uavs=3, frames=FRAMES)
     fleet = ScenarioFleet(root=scen)
     m0 = fleet.initial_memory_uavs
     ing = _client(gen, "ingestion", stack)

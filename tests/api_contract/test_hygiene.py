@@ -135,11 +135,6 @@ def test_scenario_dir_that_is_not_a_scenario_is_refused(
     assert "root:" not in r.text
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="POST /rounds reads fleet.scenario_dir anywhere on the server's disk; there is no "
-    "scenario root setting to confine it to (services/orchestrator/service.py _dir)",
-)
 def test_scenario_dir_outside_the_data_dir_is_refused(
     client: httpx.Client, stack: Any, tmp_path: Path
 ) -> None:
@@ -148,6 +143,11 @@ def test_scenario_dir_outside_the_data_dir_is_refused(
     (outside / "manifest.json").write_text("{}")
     assert not outside.resolve().is_relative_to(Path(stack.settings.data_dir).resolve())
     r = client.post("/rounds", json=_scenario_body(str(outside)))
+    assert r.status_code in (403, 422), r.text
+    assert "scenario_roots" in r.json()["error"]["message"]
+    # nor through a path that only looks as if it were inside
+    sneaky = Path(stack.settings.data_dir) / ".." / outside.name
+    r = client.post("/rounds", json=_scenario_body(str(sneaky)))
     assert r.status_code in (403, 422), r.text
 
 

@@ -13,12 +13,19 @@ known gap is a precise ``xfail(strict=True)`` that fails loudly once fixed.
 
 from __future__ import annotations
 
+import importlib
+import inspect
+import json
+import pkgutil
 import re
 from typing import Any
 
 import httpx
 import pytest
+from pydantic import BaseModel
 
+import services
+from services.llm.validation import validate
 from tests.api_contract.spec import (
     has_path_params,
     main_spec,
@@ -37,16 +44,7 @@ PROBES = {("GET", "/healthz"), ("GET", "/readyz")}
 # no route is a known exception any more.
 DEFAULT_422: set[tuple[str, str]] = set()
 # Request bodies without an example (model-level ``examples`` or one on every property).
-NO_EXAMPLE = {
-    ("POST", "/uavs/{uav_id}/frames"),
-    ("POST", "/uavs/{uav_id}/frames/batch"),
-    ("POST", "/uavs/{uav_id}/pilots"),
-    ("POST", "/ask"),
-    ("POST", "/coordinate-frames"),
-    ("POST", "/exams"),
-    ("POST", "/rounds"),
-    ("POST", "/rounds/{round_id}/channel"),
-}
+NO_EXAMPLE: set[tuple[str, str]] = set()
 
 
 def _params(known: set[tuple[str, str]], reason: str) -> list[Any]:
@@ -175,6 +173,79 @@ BODY_OPS = [(m, p) for m, p, op in operations(main_spec()) if "requestBody" in o
 def test_request_bodies_carry_examples(live_spec: dict[str, Any], method: str, path: str) -> None:
     for content_type, media in _op(live_spec, method, path)["requestBody"]["content"].items():
         assert _has_example(live_spec, media), f"{method} {path} ({content_type}) has no example"
+
+
+def _schema_models() -> dict[str, type[BaseModel]]:
+    """Every pydantic model of ``services/*/schemas.py`` by class name (the component name)."""
+    out: dict[str, type[BaseModel]] = {}
+    for info in pkgutil.iter_modules(services.__path__):
+        try:
+            module = importlib.import_module(f"services.{info.name}.schemas")
+        except ModuleNotFoundError:
+            continue
+        for name, obj in vars(module).items():
+            if (
+                inspect.isclass(obj)
+                and issubclass(obj, BaseModel)
+                and obj.__module__ == module.__name__
+            ):
+                out[name] = obj
+    return out
+
+
+def _body_examples() -> list[Any]:
+    """One param per (operation, example): the example, the model and the documented JSON
+    schema (with the spec's components, so its ``$ref``s resolve) it must satisfy."""
+    spec = main_spec()
+    models = _schema_models()
+    params = []
+    for method, path, op in operations(spec):
+        for content_type, media in op.get("requestBody", {}).get("content", {}).items():
+            name = ref_name(media.get("schema", {}))
+            schema = resolve(spec, media.get("schema", {}))
+            values = list(schema.get("examples", []))
+            props = schema.get("properties", {})
+            if not values and props and all("examples" in v for v in props.values()):
+                # per-property examples: the first of each, put together, must validate too
+                values.append({k: v["examples"][0] for k, v in props.items()})
+            values += [ex["value"] for ex in media.get("examples", {}).values()]
+            documented = {**media.get("schema", {}), "components": spec["components"]}
+            for i, value in enumerate(values):
+                params.append(
+                    pytest.param(
+                        content_type,
+                        models.get(name or ""),
+                        documented,
+                        value,
+                        id=f"{method} {path} #{i}",
+                    )
+                )
+    return params
+
+
+@pytest.mark.parametrize(("content_type", "model", "documented", "example"), _body_examples())
+def test_every_request_example_is_accepted_by_its_model(
+    content_type: str, model: type[BaseModel] | None, documented: dict[str, Any], example: Any
+) -> None:
+    """An example a user pastes must pass validation, or it teaches a 422; and it must match
+    the schema the spec documents (what generated clients and schemathesis check against)."""
+    validate(example, documented)  # jsonschema when installed, else LAQA's own validator
+    if content_type == "multipart/form-data":
+        from services.ingestion.schemas import FrameUploadMeta
+
+        FrameUploadMeta.model_validate(json.loads(example["metadata"]))
+        return
+    assert model is not None, "example on a body that is not a services/*/schemas.py model"
+    validated = model.model_validate(example)
+    if model.__name__ == "CoordinateFrameCreate":  # the rotation is checked by the service
+        from services.qa.frames import make_transform
+
+        make_transform(validated.rotation, validated.translation)
+
+
+def test_every_body_with_an_example_is_covered_by_the_validation_test() -> None:
+    covered = {p.id.rsplit(" #", 1)[0] for p in _body_examples()}
+    assert covered >= {f"{m} {p}" for m, p in BODY_OPS if (m, p) not in NO_EXAMPLE}
 
 
 def test_every_service_is_represented_in_the_parametrisation() -> None:

@@ -5,17 +5,19 @@ from __future__ import annotations
 import os
 import time
 
-from fastapi import FastAPI, Response
+from fastapi import FastAPI, Request, Response
 
 app = FastAPI()
 FAILS = int(os.environ.get("FLAKY_FAILS", "2"))
 calls: dict[str, list[float]] = {}
+idempotency_keys: dict[str, list[str | None]] = {}
 
 
 @app.post("/flaky/{key}")
-def flaky(key: str, response: Response) -> dict:
+def flaky(key: str, request: Request, response: Response) -> dict:
     seen = calls.setdefault(key, [])
     seen.append(time.monotonic())
+    idempotency_keys.setdefault(key, []).append(request.headers.get("idempotency-key"))
     if len(seen) <= FAILS:
         response.status_code = 503
         return {"error": {"code": "backend_unavailable", "message": "warming up", "details": None}}
@@ -25,7 +27,11 @@ def flaky(key: str, response: Response) -> dict:
 @app.get("/calls/{key}")
 def get_calls(key: str) -> dict:
     seen = calls.get(key, [])
-    return {"n": len(seen), "gaps_s": [b - a for a, b in zip(seen, seen[1:], strict=False)]}
+    return {
+        "n": len(seen),
+        "gaps_s": [b - a for a, b in zip(seen, seen[1:], strict=False)],
+        "idempotency_keys": idempotency_keys.get(key, []),
+    }
 
 
 @app.get("/missing")

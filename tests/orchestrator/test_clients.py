@@ -49,6 +49,12 @@ def test_retries_two_503s_then_succeeds_with_growing_backoff(flaky_url: str) -> 
     # jittered exponential backoff: first wait in [0.05, 0.1] s, second in [0.1, 0.2] s
     assert 0.04 <= seen["gaps_s"][0] <= 0.5
     assert seen["gaps_s"][1] >= 0.09
+    # one Idempotency-Key for all tries of one call, a new one for the next call
+    keys = seen["idempotency_keys"]
+    assert len(keys) == 3 and keys[0] and len(set(keys)) == 1
+    again = uuid.uuid4().hex
+    client.request("POST", f"/flaky/{again}", json={})
+    assert httpx.get(f"{flaky_url}/calls/{again}").json()["idempotency_keys"][0] != keys[0]
     client.close()
 
 

@@ -61,6 +61,7 @@ def live(tmp_path_factory: pytest.TempPathFactory, milvus_server: object) -> Ite
         milvus_collection_prefix="t" + uuid.uuid4().hex[:12],
         port=free_port(),
         http_retries=2,
+        scenario_roots=[root / "scenario"],
     )
     scen = simulate(root / "scenario", seed=3, uavs=3, frames=FRAMES)
     stack = LocalStack(settings, log_dir=root / "logs").start()

@@ -32,6 +32,9 @@ def broker_settings(base: Settings, broker: str, tmp_path: Path) -> Settings:
             "broker_url": f"sqla+sqlite:///{tmp_path / 'broker.db'}",
             "result_backend": f"db+sqlite:///{tmp_path / 'results.db'}",
         }
+    # the producer side of queue_env (set after ``base`` was built): queue and Redis key prefix
+    extra["gae_queue"] = os.environ.get("LAQA_GAE_QUEUE", base.gae_queue)
+    extra["broker_key_prefix"] = os.environ.get("LAQA_BROKER_KEY_PREFIX", base.broker_key_prefix)
     return base.model_copy(update={**extra, "job_heartbeat_s": 0.5, "job_stale_after_s": 3.0})
 
 
