@@ -113,6 +113,9 @@ def ask_local(data_dir: Path, body: dict[str, Any]) -> dict[str, Any]:
         store = MemoryStore(
             connect(settings, uri=uri), dim=embedder.dim, prefix=settings.milvus_collection_prefix
         )
+        # A Milvus Lite server started on a data dir holds its collections released: load them
+        # before the first search (else pymilvus logs a scary error before the store reloads).
+        store.ensure_collections()
         upgrade(settings.database_url)  # the asks table, if this directory predates it
         with session_scope(make_engine(settings.database_url)) as session:
             read = service.ask(

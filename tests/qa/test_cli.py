@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 
 from typer.testing import CliRunner
 
@@ -58,6 +59,10 @@ def test_ask_data_dir_starts_its_own_milvus(tmp_path, embedder):
             ],
         )  # fmt: skip
     upgrade(f"sqlite:///{data_dir / 'laqa.db'}")
+    failed: list[logging.LogRecord] = []
+    sink = logging.Handler(level=logging.ERROR)
+    sink.emit = failed.append  # type: ignore[method-assign]
+    logging.getLogger("pymilvus").addHandler(sink)  # pymilvus logs there, not to the root
     res = CliRunner().invoke(
         app, ["ask", "--data-dir", str(data_dir), "--json", "Where is the fire engine?"]
     )
@@ -66,3 +71,6 @@ def test_ask_data_dir_starts_its_own_milvus(tmp_path, embedder):
     assert body["type"] == "where" and abs(body["position"][0] - 101) < 10
     pretty = CliRunner().invoke(app, ["ask", "--data-dir", str(data_dir), "Is there a taxi?"])
     assert pretty.exit_code == 0 and "Yes" in pretty.stdout
+    logging.getLogger("pymilvus").removeHandler(sink)
+    # the restarted server's collections are loaded first: no failed search logged on the way
+    assert failed == [], [r.getMessage()[:200] for r in failed]
