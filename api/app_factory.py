@@ -23,6 +23,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api.errors import ErrorBody, error_responses, install_error_handlers
 from api.idempotency import install as install_idempotency
+from api.routes import api_routes, dependency_calls, has_path
 from services.config import get_settings
 from services.errors import BackendUnavailable
 from services.observability import metrics as obs_metrics
@@ -143,43 +144,6 @@ class ObservabilityMiddleware:
             request_id_var.reset(token)
 
 
-def _has_path(app: FastAPI, path: str) -> bool:
-    """Whether any route (also inside routers FastAPI includes lazily) serves ``path``."""
-    stack: list[Any] = list(app.router.routes)
-    while stack:
-        route = stack.pop()
-        if getattr(route, "path", None) == path:
-            return True
-        original = getattr(route, "original_router", None)  # FastAPI's _IncludedRouter
-        if original is not None:
-            stack.extend(original.routes)
-    return False
-
-
-def _api_routes(app: FastAPI) -> list[APIRoute]:
-    out: list[APIRoute] = []
-    stack: list[Any] = list(app.router.routes)
-    while stack:
-        route = stack.pop()
-        if isinstance(route, APIRoute):
-            out.append(route)
-        original = getattr(route, "original_router", None)
-        if original is not None:
-            stack.extend(original.routes)
-    return out
-
-
-def _dependency_calls(route: APIRoute) -> set[Any]:
-    calls: set[Any] = set()
-    stack = list(route.dependant.dependencies)
-    while stack:
-        dep = stack.pop()
-        if dep.call is not None:
-            calls.add(dep.call)
-        stack.extend(dep.dependencies)
-    return calls
-
-
 def inferred_readiness_checks(app: FastAPI) -> list[ReadinessCheck]:
     """The checks a service needs, read from what its routes depend on.
 
@@ -197,8 +161,8 @@ def inferred_readiness_checks(app: FastAPI) -> list[ReadinessCheck]:
         return []
     calls: set[Any] = set()
     tags: set[str] = set()
-    for route in _api_routes(app):
-        calls |= _dependency_calls(route)
+    for route in api_routes(app):
+        calls |= dependency_calls(route)
         tags |= {str(t) for t in route.tags}
     checks: list[ReadinessCheck] = []
     uses_session = deps.get_session in calls or any(
@@ -319,7 +283,7 @@ def create_app(
     for router in routers:
         app.include_router(router)
 
-    if not _has_path(app, "/readyz"):
+    if not has_path(app, "/readyz"):
         checks = (
             inferred_readiness_checks(app) if readiness_checks is None else list(readiness_checks)
         )

@@ -38,6 +38,7 @@ from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api.limits import BodyLimitMiddleware, send_error
+from api.routes import api_routes
 from services.config import Settings, get_settings
 from services.db.session import get_engine, session_factory
 from services.idempotency import service
@@ -121,20 +122,6 @@ def _reads_key(route: APIRoute) -> bool:
             return True
         deps.extend(dep.dependencies)
     return False
-
-
-def api_routes(app: FastAPI) -> list[APIRoute]:
-    """Every API route of ``app``, also inside the routers FastAPI includes lazily."""
-    out: list[APIRoute] = []
-    stack: list[Any] = list(app.router.routes)
-    while stack:
-        route = stack.pop()
-        original = getattr(route, "original_router", None)  # FastAPI's _IncludedRouter
-        if original is not None:
-            stack.extend(original.routes)
-        if isinstance(route, APIRoute):
-            out.append(route)
-    return out
 
 
 class IdempotencyMiddleware:

@@ -30,6 +30,7 @@ from starlette.routing import Match
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from api.deps import SettingsDep
+from api.routes import all_routes, api_routes, dependency_calls
 from services.auth import keys
 from services.auth.ratelimit import RateLimiter
 from services.auth.roles import Principal, admitted, check_role, check_uav_scope
@@ -153,16 +154,6 @@ def _presented_key(scope: Scope) -> str | None:
     return api_key or None
 
 
-def _uses(route: APIRoute, call: Callable[..., Any]) -> bool:
-    stack = list(route.dependant.dependencies)
-    while stack:
-        dep = stack.pop()
-        if dep.call is call:
-            return True
-        stack.extend(dep.dependencies)
-    return False
-
-
 class AuthMiddleware:
     """Authenticate, rate-limit and check the role (and a uav key's path) of a request to a
     route that declares roles, before anything reads its body; public routes pass untouched."""
@@ -176,9 +167,10 @@ class AuthMiddleware:
         """``(route, roles or None for public, uav-scoped)`` in the router's order."""
         if self._table is None:
             table = []
-            for route in _all_routes(list(self.fastapi_app.router.routes)):
+            for route in all_routes(self.fastapi_app):
                 if isinstance(route, APIRoute):
-                    table.append((route, route_roles(route), _uses(route, own_uav_path)))
+                    uav_scoped = own_uav_path in dependency_calls(route)
+                    table.append((route, route_roles(route), uav_scoped))
                 elif hasattr(route, "matches"):
                     table.append((route, None, False))
             self._table = table
@@ -250,22 +242,6 @@ def route_roles(route: APIRoute) -> tuple[str, ...] | None:
     return None
 
 
-def _all_routes(routes: list[Any]) -> list[Any]:
-    """Every route in the order the router tries them (into lazily included routers too)."""
-    out: list[Any] = []
-    for route in routes:
-        original = getattr(route, "original_router", None)  # FastAPI's lazily included router
-        if original is not None:
-            out.extend(_all_routes(list(original.routes)))
-        else:
-            out.append(route)
-    return out
-
-
-def _routes(app: FastAPI) -> list[APIRoute]:
-    return [r for r in _all_routes(list(app.router.routes)) if isinstance(r, APIRoute)]
-
-
 def _annotate(op: dict[str, Any], roles: tuple[str, ...] | None) -> None:
     if roles is None:
         op["x-roles"] = []
@@ -301,7 +277,7 @@ def document_roles(app: FastAPI) -> Callable[[], dict[str, Any]]:
         if spec is done[0]:
             return spec
         paths = spec.get("paths", {})
-        for route in _routes(app):
+        for route in api_routes(app):
             if not route.include_in_schema:
                 continue
             item = paths.get(route.path_format, {})

@@ -32,6 +32,7 @@ import pytest
 import uvicorn
 
 from services.memory.server import free_port
+from tests.envutil import settings_env
 
 REPO = Path(__file__).resolve().parents[2]
 SERVICES = ("ingestion", "qa", "allocation", "gae", "orchestrator", "dashboard")
@@ -104,7 +105,6 @@ def stack_env(
     tmp_path_factory: pytest.TempPathFactory, milvus_server: Any
 ) -> Iterator[dict[str, str]]:
     """``LAQA_*`` variables of a private embedded stack, set for the whole folder."""
-    from services.config import get_settings
 
     root = tmp_path_factory.mktemp("contract")
     env = {
@@ -115,20 +115,8 @@ def stack_env(
         "LAQA_HTTP_RETRIES": "1",
         "LAQA_HTTP_TIMEOUT_S": "30",
     }
-    saved = {k: os.environ.get(k) for k in (*env, "LAQA_CONFIG_FILE", "LAQA_CORS_ORIGINS")}
-    os.environ.pop("LAQA_CONFIG_FILE", None)
-    os.environ.pop("LAQA_CORS_ORIGINS", None)
-    os.environ.update(env)
-    get_settings.cache_clear()
-    try:
+    with settings_env(env, unset=("LAQA_CONFIG_FILE", "LAQA_CORS_ORIGINS")):
         yield env
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        get_settings.cache_clear()
 
 
 @pytest.fixture(scope="package")

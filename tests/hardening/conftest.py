@@ -12,7 +12,6 @@ credential headers they send only scope idempotency records.
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 import uuid
@@ -27,6 +26,7 @@ import sqlalchemy as sa
 import uvicorn
 
 from services.memory.server import free_port
+from tests.envutil import settings_env
 
 MAX_REQUEST_BYTES = 2_000_000  # small, so the body-limit case needs no 256 MiB upload
 
@@ -64,7 +64,6 @@ def serve(app: Any, port: int) -> tuple[uvicorn.Server, threading.Thread]:
 
 @pytest.fixture(scope="package")
 def stack_env(tmp_path_factory: pytest.TempPathFactory, milvus_server: Any) -> Iterator[dict]:
-    from services.config import get_settings
 
     root: Path = tmp_path_factory.mktemp("hardening")
     env = {
@@ -80,20 +79,8 @@ def stack_env(tmp_path_factory: pytest.TempPathFactory, milvus_server: Any) -> I
         "LAQA_MAX_QUESTION_CHARS": "200",
         "LAQA_MAX_UAVS": "30",
     }
-    saved = {k: os.environ.get(k) for k in (*env, "LAQA_CONFIG_FILE", "LAQA_DATABASE_URL")}
-    os.environ.pop("LAQA_CONFIG_FILE", None)
-    os.environ.pop("LAQA_DATABASE_URL", None)
-    os.environ.update(env)
-    get_settings.cache_clear()
-    try:
+    with settings_env(env, unset=("LAQA_CONFIG_FILE", "LAQA_DATABASE_URL")):
         yield env
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        get_settings.cache_clear()
 
 
 @pytest.fixture(scope="package")
