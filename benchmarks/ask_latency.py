@@ -9,7 +9,10 @@ own process on loopback, then measures:
 - sustained throughput from a bounded loopback load generator (``--concurrency`` threads for
   ``--duration-s``), with the error count (target: zero);
 - the baseline in the same run: one embedding + one top-k Milvus search called in-process, the
-  floor under any /ask, so the HTTP + agent overhead is visible as a ratio.
+  floor under any /ask, so the HTTP + agent overhead is visible as a ratio;
+- the same floor on the configuration before issue #8's search work (the stock
+  ``milvus-lite server`` with a COSINE index) over an identical memory, so the speed-up of
+  ``services.memory.lite_search`` + the IP index is a ratio measured in the same run.
 
     python benchmarks/ask_latency.py [--frames 100000] [--requests 300] [--concurrency 4]
 
@@ -116,6 +119,49 @@ def build_memory(store: MemoryStore, embedder: Embedder, n: int, n_uavs: int, se
     return time.perf_counter() - t0
 
 
+def floor(store: MemoryStore, embedder: Embedder, n: int) -> tuple[list[float], list[float]]:
+    """``n`` × (embed one question + one top-5 search), in ms: total and the embedding part."""
+    total, embed = [], []
+    for i in range(n):
+        t0 = time.perf_counter()
+        vec = embedder.encode_one(QUESTIONS[i % len(QUESTIONS)])
+        t1 = time.perf_counter()
+        store.search_text("global", vec, k=5)
+        total.append((time.perf_counter() - t0) * 1000)
+        embed.append((t1 - t0) * 1000)
+    return total, embed
+
+
+def stock_floor(tmp: Path, embedder: Embedder, args: argparse.Namespace, n: int) -> dict:
+    """The floor on the configuration before issue #8's search work, in the same run.
+
+    The stock ``milvus-lite server`` (per-row Python executor) and a COSINE index, as the
+    store created them until then, over an identical memory; interleaved with nothing else.
+    """
+    with MilvusLiteServer(
+        data_dir=tmp / "milvus-stock", port=free_port(), fast_search=False
+    ) as srv:
+        store = MemoryStore(
+            connect(uri=srv.uri), dim=embedder.dim, prefix="asklat_stock", timeout_s=300.0
+        )
+
+        def cosine_params() -> object:
+            params = store.client.prepare_index_params()
+            params.add_index("embedding", index_type="FLAT", metric_type="COSINE")
+            params.add_index("position", index_type="FLAT", metric_type="L2")
+            return params
+
+        store._index_params = cosine_params  # type: ignore[method-assign]
+        store.ensure_collections()
+        build_memory(store, embedder, args.frames, args.uavs, args.seed)
+        total, _ = floor(store, embedder, n)
+    return {
+        "p50_ms": round(percentile(total, 50), 1),
+        "p99_ms": round(percentile(total, 99), 1),
+        "samples": n,
+    }
+
+
 def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
@@ -190,6 +236,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--warmup", type=int, default=28, help="warm-up requests (not measured)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    ap.add_argument(
+        "--no-stock-baseline", dest="stock_baseline", action="store_false",
+        help="skip the floor on the stock Milvus Lite server + COSINE index (saves ~1 min)",
+    )  # fmt: skip
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="laqa-ask-lat-"))
@@ -204,14 +254,10 @@ def main() -> None:
         console.print(f"inserted {args.frames} frames in {insert_s:.1f} s")
 
         # baseline: the floor under any /ask (one embedding + one top-5 search, in-process)
-        base, base_embed = [], []
-        for i in range(max(50, args.requests // 3)):
-            t0 = time.perf_counter()
-            vec = embedder.encode_one(QUESTIONS[i % len(QUESTIONS)])
-            t1 = time.perf_counter()
-            store.search_text("global", vec, k=5)
-            base.append((time.perf_counter() - t0) * 1000)
-            base_embed.append((t1 - t0) * 1000)
+        base, base_embed = floor(store, embedder, max(50, args.requests // 3))
+        stock = None
+        if args.stock_baseline:  # the same memory in the stock server with a COSINE index
+            stock = stock_floor(tmp, embedder, args, max(30, args.requests // 6))
 
         db_url = f"sqlite:///{tmp / 'laqa.db'}"
         upgrade(db_url)
@@ -285,6 +331,7 @@ def main() -> None:
             "p99_ms": round(percentile(base, 99), 1),
             "embed_p50_ms": round(percentile(base_embed, 50), 1),
         },
+        "baseline_stock_milvus_lite_cosine": stock,
         "load": load,
         "targets": {"p50_ms": 100, "p99_ms": 300, "errors": 0},
         "load_avg_1m": round(os.getloadavg()[0], 2),
@@ -301,6 +348,11 @@ def main() -> None:
     s, b = result["sequential"], result["baseline_embed_plus_search"]
     table.add_row("sequential /ask", str(s["p50_ms"]), str(s["p99_ms"]), f"errors {s['errors']}")
     table.add_row("baseline embed+search", str(b["p50_ms"]), str(b["p99_ms"]), "in-process")
+    if stock:
+        table.add_row(
+            "same, stock server + COSINE", str(stock["p50_ms"]), str(stock["p99_ms"]),
+            f"/ask p50 is {s['p50_ms'] / max(stock['p50_ms'], 1e-9):.2f}x this",
+        )  # fmt: skip
     table.add_row(
         f"load x{load['concurrency']}", str(load["p50_ms"]), str(load["p99_ms"]),
         f"{load['req_per_s']} req/s, errors {load['errors']}",

@@ -1,8 +1,11 @@
 """End-to-end tables of the paper (III, V, VI) and Fig. 8 / Fig. 10, in process.
 
-    python benchmarks/e2e_tables.py [--seeds N] [--quick] [--table III --table V ...]
+    python benchmarks/e2e_tables.py [--seeds N] [--quick] [--tables III V VI 8 10]
 
 Same as ``laqa bench``; writes benchmarks/results/e2e_tables.md, e2e_results.json and PNGs.
+Without Table III (e.g. ``--tables V VI 8 10``) the Town04 trials run Fig. 8 / Fig. 10 only
+and the results go to e2e_tables_town05.md / .json (``--name`` overrides the stem), so a
+Town05 run never overwrites the Town04 tables.
 """
 
 from __future__ import annotations
@@ -28,21 +31,39 @@ def main() -> None:
         "--merge", type=Path, nargs="+", default=None, help="e2e_results.json files to combine"
     )
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--table", action="append", default=None)
+    p.add_argument("--table", action="append", default=None, help="repeatable: III, V, ...")
+    p.add_argument("--tables", nargs="+", default=None, help="several at once: V VI 8 10")
+    p.add_argument("--name", default=None, help="output stem (default: see above)")
+    p.add_argument(
+        "--table6-seeds",
+        type=int,
+        default=None,
+        help="seeds for Table VI's 1000/1500-frame rows (default: --town05-seeds)",
+    )
+    p.add_argument(
+        "--no-diagnose",
+        action="store_true",
+        help="skip Table V's per-UAV marginal values (one QA set per UAV and seed)",
+    )
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     a = p.parse_args()
     if a.merge:
         from services.benchmark.tables import merge
 
-        print(merge(a.out, a.merge)["markdown"])
+        print(merge(a.out, a.merge, name=a.name)["markdown"])
         return
+    tables = (a.table or []) + (a.tables or []) or None
     config = Config.make(
         seeds=a.seeds,
         quick=a.quick,
-        tables=a.table,
+        tables=tables,
         town05_seeds=a.town05_seeds,
         first_seed=a.first_seed,
+        name=a.name,
+        diagnose=not a.no_diagnose,
+        table6_seeds=a.table6_seeds,
     )
+    config.command = "python benchmarks/e2e_tables.py " + " ".join(sys.argv[1:])
     result = run(a.out, config, say=lambda m: print(m, flush=True))
     print(result["markdown"])
 

@@ -11,7 +11,14 @@ subset of the true observers, when within a sighting window ± 5 s); ``which_exa
 for the exact set of reporting UAVs. The agent sees only the memory; ground truth is used by
 the judge alone.
 
-    python benchmarks/qa_accuracy.py --seeds 0 1 2 [--frames-per-uav 300] [--out DIR]
+``--frame-stride N`` stores only every N-th frame of each UAV: a sparse world (a low capture
+rate, or a fast UAV) where an object is in view in one stored frame or a few. Questions about
+objects that no stored frame shows are dropped, and the expected observers and sighting windows
+are recomputed from the stored frames, so every question stays answerable. ``when`` questions
+come with the presets whose question sets have them (town05, campus; town04 and gae5 have none).
+
+    python benchmarks/qa_accuracy.py --seeds 0 1 2 [--preset town05] [--frames-per-uav 300]
+        [--frame-stride 35] [--out DIR]
 
 Prints a table and JSON; writes ``qa_accuracy.json`` and ``qa_accuracy.png`` under ``--out``.
 """
@@ -50,6 +57,7 @@ from services.qa.agent import answer_question  # noqa: E402
 from services.qa.projection import camera_intrinsics, ground_detections  # noqa: E402
 from services.qa.scoring import QUESTION_TYPES, accuracy_by_type, judge, position_error_m  # noqa: E402
 from services.simulator.generate import generate_scenario  # noqa: E402
+from services.simulator.questions import ground_truth_index  # noqa: E402
 
 console = Console(stderr=True)
 
@@ -93,13 +101,34 @@ class WithoutDetections:
     def search_time(self, t0, t1, *, k, filters=None):
         return self._strip(self.inner.search_time(t0, t1, k=k, filters=filters))
 
-    def search_time_windows(self, windows, *, limit):
-        return self._strip(self.inner.search_time_windows(windows, limit=limit))
+    def search_time_windows(self, windows, *, limit, near=None):
+        return self._strip(self.inner.search_time_windows(windows, limit=limit, near=near))
 
 
-def load_memory(store: MemoryStore, embedder: Embedder, scenario) -> int:
+def sparse_questions(scenario, stride: int) -> tuple[list, int]:
+    """The scenario's questions as seen from every ``stride``-th frame; and how many were dropped.
+
+    An object no stored frame shows cannot be asked about; the observers and sighting windows
+    of the others are those of the stored frames. Absent-object negatives are kept as they are.
+    """
+    if stride == 1:
+        return list(scenario.questions), 0
+    kept = [o for o in scenario.observations if o.frame_index % stride == 0]
+    uavs_of, windows_of = ground_truth_index(kept)
+    out = []
+    for q in scenario.questions:
+        if q.object_id is None:
+            out.append(q)
+        elif q.object_id in uavs_of:
+            exp = {**q.expected, "uav_ids": uavs_of[q.object_id],
+                   "time_windows": windows_of[q.object_id]}  # fmt: skip
+            out.append(dataclasses.replace(q, expected=exp))
+    return out, len(scenario.questions) - len(out)
+
+
+def load_memory(store: MemoryStore, embedder: Embedder, scenario, stride: int = 1) -> int:
     m0 = set(scenario.manifest.initial_memory_uavs)
-    frames = [f for f in scenario.frames if f.caption]
+    frames = [f for f in scenario.frames if f.caption and f.index % stride == 0]
     vecs = embed_unique(embedder, [f.caption for f in frames])
     records = [
         MemoryRecord.from_pose(
@@ -143,8 +172,13 @@ def main() -> None:
     ap.add_argument("--frames-per-uav", type=int, default=None, help="default: the preset's")
     ap.add_argument("--top-k", type=int, default=5)
     ap.add_argument("--max-rounds", type=int, default=3)
+    ap.add_argument(
+        "--frame-stride", type=int, default=1, help="store every N-th frame (a sparse world)"
+    )
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
+    if args.frame_stride < 1:
+        ap.error("--frame-stride must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
 
     embedder = Embedder()
@@ -164,9 +198,9 @@ def main() -> None:
             )
             store = MemoryStore(client, dim=embedder.dim, prefix="qaacc" + uuid.uuid4().hex[:8])
             store.ensure_collections()
-            n = load_memory(store, embedder, scenario)
+            n = load_memory(store, embedder, scenario, args.frame_stride)
             load_s = time.perf_counter() - t0
-            qs = scenario.questions
+            qs, dropped = sparse_questions(scenario, args.frame_stride)
             m0 = MemoryRetriever(store, embedder, base_filter=MemoryFilter(max_round=0))
             views = {
                 "full": WithoutDetections(MemoryRetriever(store, embedder)),
@@ -174,6 +208,8 @@ def main() -> None:
                 "m0_only": WithoutDetections(m0),
             }
             row = {"seed": seed, "frames": n, "questions": len(qs), "load_s": round(load_s, 1)}
+            if dropped:
+                row["questions_dropped"] = dropped
             with Progress(console=console, transient=True) as progress:
                 for name, retriever in views.items():
                     task = progress.add_task(f"seed {seed} {name}", total=len(qs))
@@ -214,27 +250,39 @@ def main() -> None:
         "frames_per_uav": args.frames_per_uav,
         "top_k": args.top_k,
         "max_rounds": args.max_rounds,
+        "frame_stride": args.frame_stride,
         "summary": summary,
         "per_seed": per_seed,
         "load_avg_1m": os.getloadavg()[0],
     }
     (args.out / "qa_accuracy.json").write_text(json.dumps(out, indent=1))
 
-    table = Table(title=f"QA accuracy ({args.preset}, seeds {args.seeds}, extractive)")
+    stride = f", every {args.frame_stride}th frame" if args.frame_stride > 1 else ""
+    table = Table(title=f"QA accuracy ({args.preset}, seeds {args.seeds}{stride}, extractive)")
     table.add_column("memory")
-    cols = (*QUESTION_TYPES, "which_exact", "all")
+    asked = [t for t in QUESTION_TYPES if any(s["n"].get(t) for s in summary.values())]
+    cols = (*asked, "which_exact", "all")
     for t in cols:
         table.add_column(t)
     table.add_column("where err median / p90 (m)")
     for name, s in summary.items():
         table.add_row(
             name,
-            *(f"{s['accuracy'].get(t, float('nan')):.3f}" for t in cols),
+            *(_cell(s, t) for t in cols),
             f"{s['where_error_m']['median']} / {s['where_error_m']['p90']}",
         )
     Console().print(table)
     print(json.dumps(out["summary"], indent=1))
     _plot(summary, args.out / "qa_accuracy.png", args)
+
+
+def _cell(s: dict, t: str) -> str:
+    """Accuracy to 3 places with the number of questions; a dash for a type not asked."""
+    acc = s["accuracy"].get(t, float("nan"))
+    if not math.isfinite(acc):
+        return "–"
+    n = s["n"].get("which" if t == "which_exact" else t)
+    return f"{acc:.3f} ({n})" if n else f"{acc:.3f}"
 
 
 def _plot(summary: dict, path: Path, args: argparse.Namespace) -> None:
@@ -243,7 +291,7 @@ def _plot(summary: dict, path: Path, args: argparse.Namespace) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    types = [*QUESTION_TYPES, "all"]
+    types = [t for t in (*QUESTION_TYPES, "all") if any(s["n"].get(t) for s in summary.values())]
     x = np.arange(len(types))
     fig, ax = plt.subplots(figsize=(7, 3.6))
     width = 0.8 / len(summary)

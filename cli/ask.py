@@ -75,7 +75,9 @@ def attached_milvus(settings: Any) -> Iterator[str]:
             f"no memory in {settings.data_dir} (no {milvus_dir}); run `laqa demo` or `laqa up`",
             details={"backend": "milvus"},
         )
-    server = MilvusLiteServer(data_dir=milvus_dir, port=free_port())
+    server = MilvusLiteServer(
+        data_dir=milvus_dir, port=free_port(), fast_search=settings.milvus_lite_fast_search
+    )
     try:
         server.start(log_path=settings.data_dir / "milvus-ask.log")
     except (RuntimeError, TimeoutError) as exc:

@@ -27,6 +27,20 @@ def register(app: typer.Typer) -> None:
             list[str] | None,
             typer.Option(help="Subset: III, V, VI, 8, 10 (repeatable; default all)."),
         ] = None,
+        table6_seeds: Annotated[
+            int | None,
+            typer.Option(min=1, help="Seeds for Table VI's 1000/1500-frame rows."),
+        ] = None,
+        name: Annotated[
+            str | None,
+            typer.Option(
+                help="Output file stem (default e2e_tables, or e2e_tables_town05 "
+                "without Table III)."
+            ),
+        ] = None,
+        diagnose: Annotated[
+            bool, typer.Option(help="Table V's per-UAV marginal values (one QA set each).")
+        ] = True,
     ) -> None:
         """Table III (Town04), Table V/VI (dynamic Town05), Fig. 8 (μ region, P_sum sweep) and
         Fig. 10 (MRC vs IRC); Markdown + PNG in OUT."""
@@ -36,8 +50,16 @@ def register(app: typer.Typer) -> None:
         from services.benchmark.tables import Config, run
 
         console = Console()
-        config = Config.make(seeds=seeds, quick=quick, tables=table, town05_seeds=town05_seeds)
+        config = Config.make(
+            seeds=seeds,
+            quick=quick,
+            tables=table,
+            town05_seeds=town05_seeds,
+            name=name,
+            diagnose=diagnose,
+            table6_seeds=table6_seeds,
+        )
         with console.status("benchmark running…") as status:
             result = run(out, config, say=lambda m: (console.log(m), status.update(m)))
         console.print(Markdown(result["markdown"]))
-        console.print(f"written: {out / 'e2e_tables.md'}, " + ", ".join(result["files"].values()))
+        console.print("written: " + ", ".join(result["files"].values()))

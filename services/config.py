@@ -46,6 +46,12 @@ class Settings(BaseSettings):
     milvus_port: int = Field(default=19530, ge=1, le=65535)
     milvus_token: str = ""
     milvus_collection_prefix: str = Field(default="laqa", pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
+    milvus_lite_fast_search: bool = Field(
+        default=True,
+        description="The embedded Milvus Lite server searches with LAQA's vectorised, "
+        "result-identical executor (services/memory/lite_search.py) instead of its per-row "
+        "Python one; false runs the stock server.",
+    )
     blob_root: Path | None = Field(
         default=None, description="Blob store root (default data_dir/blobs)."
     )
@@ -93,11 +99,35 @@ class Settings(BaseSettings):
     llm_timeout_s: float = Field(default=60.0, gt=0)
     llm_max_attempts: int = Field(default=3, ge=1, le=20)
     llm_concurrency: int = Field(default=1, ge=1, le=256, description="N_inf inference slots.")
+    llm_max_tokens: int = Field(
+        default=512,
+        ge=1,
+        le=32768,
+        description="Reply budget of an LLM call that names none (the GAE examiner's exam).",
+    )
 
     # --- QA / retrieval ------------------------------------------------------------------
     qa_top_k: int = Field(default=5, ge=1, le=100)
     qa_max_rounds: int = Field(default=3, ge=1, le=20)
     qa_timeout_s: float = Field(default=30.0, gt=0)
+    qa_llm_max_tokens: int = Field(
+        default=256,
+        ge=1,
+        le=32768,
+        description="Reply budget of each LLM call of the QA agent (/ask and the GAE examinee).",
+    )
+
+    # --- GAE pilots (what a simulated UAV sends for its exam) -------------------------------
+    gae_pilot_ratio: float = Field(
+        default=0.01,
+        gt=0,
+        le=1,
+        description="Pilot size ρ: fraction of its flight a UAV sends as pilots (at least 1).",
+    )
+    gae_pilot_sampling: Literal["random", "keyframe_pair"] = Field(
+        default="keyframe_pair",
+        description="How a UAV picks its pilots on board (services.orchestrator.fleet).",
+    )
 
     # --- limits --------------------------------------------------------------------------
     max_image_bytes: int = Field(default=20 * 1024 * 1024, ge=1)

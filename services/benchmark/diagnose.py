@@ -120,7 +120,8 @@ def summary_lines(d: dict[str, Any]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m services.benchmark.diagnose --seeds 0,1 [--preset town04] [--json F]``."""
+    """``python -m services.benchmark.diagnose --seeds 0,1 [--preset town04] [--json F]
+    [--pilot-sampling random --pilots-per-uav 10]`` (the pilots before issue #5)."""
     import argparse
     import json
     import os
@@ -133,6 +134,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--preset", default="town04", choices=("town04", "town05"))
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--pilot-sampling",
+        default=None,
+        choices=("random", "keyframe_pair"),
+        help="default: the gae_pilot_sampling setting",
+    )
+    ap.add_argument("--pilot-ratio", type=float, default=None, help="default: gae_pilot_ratio")
+    ap.add_argument("--pilots-per-uav", type=int, default=None, help="a count instead of ρ")
     a = ap.parse_args(argv)
     env = Env.start()
     out = []
@@ -141,7 +150,15 @@ def main(argv: Sequence[str] | None = None) -> None:
             kw: dict[str, Any] = (
                 {"m0_size": 3, "eta_prior": "rescue"} if a.preset == "town05" else {}
             )
-            trial = run_trial(env, preset=a.preset, seed=seed, **kw)
+            trial = run_trial(
+                env,
+                preset=a.preset,
+                seed=seed,
+                pilot_sampling=a.pilot_sampling,
+                pilot_ratio=a.pilot_ratio,
+                pilots_per_uav=a.pilots_per_uav,
+                **kw,
+            )
             try:
                 d = diagnose(trial)
             finally:

@@ -37,7 +37,7 @@ from services.demo.evaluation import (
     qa_accuracy,
     semcom_similarity,
 )
-from services.orchestrator.fleet import stable_seed
+from services.orchestrator.fleet import choose_pilots, stable_seed
 
 Progress = Callable[[str], None]
 
@@ -117,6 +117,7 @@ class Trial:
     timings_s: dict[str, float] = field(default_factory=dict)
     verdicts: Callable[[Sequence[str]], list[bool]] | None = None
     exam_records: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    reexam: Callable[..., dict[str, Any]] | None = None  # run_trial: exam with other pilots
 
     @property
     def comm(self) -> Any:
@@ -147,13 +148,6 @@ def _frame_inputs(frames: Sequence[Any]) -> list[Any]:
     ]
 
 
-def pilots_of(frames: Sequence[Any], *, uav_id: str, count: int, round_id: int) -> list[Any]:
-    """The same random pilot choice as the orchestrator's simulated fleet."""
-    n = min(count, len(frames))
-    rng = np.random.default_rng(stable_seed("pilots", round_id, uav_id))
-    return [frames[i] for i in np.sort(rng.choice(len(frames), size=n, replace=False))]
-
-
 def run_trial(
     env: Env,
     *,
@@ -163,7 +157,9 @@ def run_trial(
     frames_per_uav: int | None = None,
     platform_caps: dict[str, int] | None = None,
     questions_per_uav: int = 10,
-    pilots_per_uav: int = 10,
+    pilots_per_uav: int | None = None,
+    pilot_ratio: float | None = None,
+    pilot_sampling: str | None = None,
     m0_size: int | None = None,
     eta_prior: str = "data_size",
     progress: Progress | None = None,
@@ -173,6 +169,10 @@ def run_trial(
     ``platform_caps`` keeps only the first N frames of every UAV of a platform (Table VI's
     fixed-wing workloads);
     ``m0_size`` draws M0 at random (Town05: 3 UAVs) instead of the manifest's choice.
+    Pilots: ``pilots_per_uav`` frames if given, else ``pilot_ratio`` of each flight (default
+    the ``gae_pilot_ratio`` setting), picked by ``pilot_sampling`` (default
+    ``gae_pilot_sampling``), exactly as the simulated fleet of a round picks them.
+    ``Trial.reexam`` runs a further exam on the same trial with other pilots.
     """
     from services.db.migrate import upgrade
     from services.db.session import make_engine, session_scope
@@ -242,11 +242,6 @@ def run_trial(
     say(f"{preset} seed {seed}: M0 {m0} ingested")
 
     t0 = time.perf_counter()
-    pilot_bits: dict[str, float] = {}
-    for u in ids:
-        p = pilots_of(frames[u], uav_id=u, count=pilots_per_uav, round_id=1)
-        ingest(u, p, target="candidate", round_id=1)
-        pilot_bits[u] = float(sum(f.payload_bits for f in p))
     payload = {u: float(sum(f.payload_bits for f in frames[u])) for u in ids}
     if eta_prior == "rescue":
         boxes = sc.world.building_boxes()
@@ -260,24 +255,58 @@ def run_trial(
     else:
         total = sum(payload.values())
         eta = {u: payload[u] / total for u in ids}
-    with session_scope(engine) as s:
-        exam, _ = gae.create_exam(
-            s,
-            data=ExamCreate(
-                round_id=1,
-                uav_ids=ids,
-                questions_per_uav=questions_per_uav,
-                eta_prior={u: float(eta[u]) for u in ids},
-            ),
-            settings=settings,
-        )
-        exam_id = exam.id
-    with session_scope(engine) as s:
-        summary = gae.run_exam(s, store, env.encoder, exam_id=exam_id, settings=settings)
-    by_id = {r["uav_id"]: r for r in summary["uavs"]}
-    with session_scope(engine) as s:
-        view = gae.exam_view(s, gae.get_exam(s, exam_id))
-    exam_records = {u["uav_id"]: u.get("records", []) for u in view["uavs"]}
+
+    def exam_with(
+        *,
+        round_id: int,
+        count: int | None,
+        ratio: float | None,
+        sampling: str | None,
+        questions: int,
+    ) -> dict[str, Any]:
+        """Pilots of every UAV (candidate round ``round_id``), then the GAE exam against M0."""
+        ratio = settings.gae_pilot_ratio if count is None and ratio is None else ratio
+        sampling = sampling or settings.gae_pilot_sampling
+        bits: dict[str, float] = {}
+        for u in ids:
+            p = choose_pilots(  # the orchestrator's simulated fleet picks the same frames
+                frames[u], uav_id=u, round_id=round_id, count=count, ratio=ratio, sampling=sampling
+            )
+            ingest(u, p, target="candidate", round_id=round_id)
+            bits[u] = float(sum(f.payload_bits for f in p))
+        with session_scope(engine) as s:
+            exam, _ = gae.create_exam(
+                s,
+                data=ExamCreate(
+                    round_id=round_id,
+                    uav_ids=ids,
+                    questions_per_uav=questions,
+                    eta_prior={u: float(eta[u]) for u in ids},
+                    memory_version=0,
+                ),
+                settings=settings,
+            )
+            exam_id = exam.id
+        with session_scope(engine) as s:
+            summary = gae.run_exam(s, store, env.encoder, exam_id=exam_id, settings=settings)
+        by_id = {r["uav_id"]: r for r in summary["uavs"]}
+        with session_scope(engine) as s:
+            view = gae.exam_view(s, gae.get_exam(s, exam_id))
+        return {
+            "scores": {u: float(by_id[u]["score"]) for u in ids},
+            "qoms": {u: float(by_id[u]["qom"]) for u in ids},
+            "pilot_bits": bits,
+            "eta": {u: float(by_id[u].get("eta", eta[u])) for u in ids},
+            "exam_records": {u["uav_id"]: u.get("records", []) for u in view["uavs"]},
+        }
+
+    first = exam_with(
+        round_id=1,
+        count=pilots_per_uav,
+        ratio=pilot_ratio,
+        sampling=pilot_sampling,
+        questions=questions_per_uav,
+    )
     t["exam"] = time.perf_counter() - t0
     say(f"{preset} seed {seed}: exam done")
 
@@ -327,6 +356,26 @@ def run_trial(
         store.drop_collections()
         engine.dispose()
 
+    rounds = [1]
+
+    def reexam(
+        *,
+        count: int | None = None,
+        ratio: float | None = None,
+        sampling: str | None = None,
+        questions: int | None = None,
+    ) -> dict[str, Any]:
+        """Another exam on this trial (new pilot round, same M0): scores, qoms, pilot_bits,
+        eta, exam_records, to compare pilot plans on one ingestion."""
+        rounds.append(rounds[-1] + 1)
+        return exam_with(
+            round_id=rounds[-1],
+            count=count,
+            ratio=ratio,
+            sampling=sampling,
+            questions=questions or questions_per_uav,
+        )
+
     ch = sc.channels
     h = np.asarray(ch.h)[[ch.uav_ids.index(u) for u in ids]]
     return Trial(
@@ -335,11 +384,11 @@ def run_trial(
         scenario=sc,
         ids=ids,
         m0=m0,
-        scores={u: float(by_id[u]["score"]) for u in ids},
-        qoms={u: float(by_id[u]["qom"]) for u in ids},
-        eta={u: float(by_id[u].get("eta", eta[u])) for u in ids},
+        scores=first["scores"],
+        qoms=first["qoms"],
+        eta=first["eta"],
         payload_bits=payload,
-        pilot_bits=pilot_bits,
+        pilot_bits=first["pilot_bits"],
         coverage_m2={u.id: float(u.coverage_m2) for u in sc.uavs},
         similarity=similarity,
         h=h,
@@ -348,7 +397,8 @@ def run_trial(
         close=close,
         timings_s=t,
         verdicts=verdicts,
-        exam_records=exam_records,
+        exam_records=first["exam_records"],
+        reexam=reexam,
     )
 
 
@@ -366,7 +416,9 @@ def allocation_request(
     deadline_s: float | None = None,
     noise_power_w: float | None = None,
     mu: float | None = None,
+    pilot_time_s: float | None = None,
 ) -> Any:
+    """The trial's `/allocate` body for one solver and channel (overrides for sweeps)."""
     from services.allocation.schemas import AllocateRequest
 
     c = trial.comm
@@ -392,6 +444,7 @@ def allocation_request(
         p_sum_w=p_sum_w or c.power_sum_w,
         solver=solver,
         mu=mu,
+        pilot_time_s=pilot_time_s,
     )
 
 
@@ -410,6 +463,25 @@ def mean_path_gain(h_series: np.ndarray) -> np.ndarray:
     would otherwise look hopeless for the whole mission and stretch the pilot phase).
     """
     return np.mean(np.abs(np.asarray(h_series)) ** 2, axis=(0, 2))
+
+
+def rate_equivalent_path_gain(
+    h_series: np.ndarray, *, power_w: float, noise_power_w: float
+) -> np.ndarray:
+    """Per-link gain whose rate equals the link's mean rate over the planned trajectory.
+
+    With 20-dB blockage the mean gain (:func:`mean_path_gain`) is set by the unblocked
+    snapshots, yet a blocked second carries almost nothing: by Jensen, the rate of the mean
+    gain overstates the mean rate, and a set chosen on it misses its deadline. The statistic
+    here is g_eq with log2(1 + N g_eq p/σ²) = mean_t log2(1 + ‖h_k(t)‖² p/σ²) at the pilot
+    power p = p̄ = min(P_max, P_sum/K) of eq. (pilot-overhead), interference left out (it
+    depends on the other links' powers). Shapes: (S, K, N) → (K,).
+    """
+    hs = np.asarray(h_series)
+    n = hs.shape[-1]
+    snr = np.sum(np.abs(hs) ** 2, axis=2) * power_w / noise_power_w  # (S, K)
+    mean_rate = np.mean(np.log2(1.0 + snr), axis=0)
+    return np.expm1(mean_rate * np.log(2.0)) * noise_power_w / (n * power_w)
 
 
 def statistical_gains(path_gain: np.ndarray, n_antennas: int) -> np.ndarray:
@@ -449,21 +521,61 @@ def evaluate_methods(
     return out
 
 
-def _drop_priority(trial: Trial, solver: str) -> dict[str, float]:
+def _drop_priority(trial: Trial, solver: str, path_gain: np.ndarray) -> dict[str, float]:
     """What a method gives up first when a snapshot cannot carry its whole set.
 
     Each method keeps its own notion of value on the fast timescale: MemCen and Greedy the GAE
     value, SenCen coverage, SemCom dissimilarity to M0, ComCen / FairCen the link itself (the
-    statistical gain, so the weakest link goes first). Only the order matters.
+    statistical gain ``path_gain`` (K,), in ``trial.ids`` order, so the weakest link goes
+    first). Only the order matters.
     """
     if solver in ("sencen",):
         return {u: trial.coverage_m2[u] for u in trial.ids}
     if solver in ("semcom",):
         return {u: 1.0 - trial.similarity[u] for u in trial.ids}
     if solver in ("comcen", "faircen"):
-        ch = trial.scenario.channels
-        return {u: float(np.asarray(ch.path_gain)[ch.uav_ids.index(u)]) for u in trial.ids}
+        return {u: float(path_gain[i]) for i, u in enumerate(trial.ids)}
     return {u: trial.eta[u] * trial.qoms[u] for u in trial.ids}
+
+
+def mission_window_s(trial: Trial) -> float:
+    """The upload window of the fast timescale: the flight itself (§V-D).
+
+    The paper's Town05 mission lasts 200 s and MemCen "adapts transmit power using
+    instantaneous CSI" *during flight*, with the set chosen *before flight*; the channel series
+    covers exactly the flight (1-s snapshots). So uploads run over the flight's snapshots and
+    end with it; a static scenario keeps its collection budget T.
+    """
+    ch = trial.scenario.channels
+    if not ch.is_dynamic:
+        return float(trial.comm.collection_time_s)
+    times = np.asarray(ch.times_s, dtype=float)
+    step = float(times[1] - times[0]) if times.size > 1 else 1.0
+    return float(times[-1] + step)
+
+
+def _spend_budget(power_w: np.ndarray, p_max_w: float, p_sum_w: float) -> np.ndarray:
+    """Scale minimal powers up by one common factor until P_sum or some P_max binds.
+
+    A common factor raises every active SINR (H p c / (Σ I p c + σ²) grows with c), so every
+    member still meets its just-in-time rate and uploads ahead of it while the link is good:
+    a UAV that will be blocked later is then less likely to miss the deadline. The paper's
+    allocations likewise exhaust P_sum (capped water filling, §IV-D; Table V's sum rates are
+    well above the payloads' minimum).
+    """
+    p = np.asarray(power_w, dtype=float)
+    if p.max(initial=0.0) <= 0:
+        return p
+    c = min(p_sum_w / p.sum(), p_max_w / p.max())
+    return p * max(c, 1.0)
+
+
+def _rates_bps(
+    gains: np.ndarray, power_w: np.ndarray, bandwidth_hz: float, noise_w: float
+) -> np.ndarray:
+    h = np.diag(gains)
+    interference = gains @ power_w - h * power_w
+    return bandwidth_hz * np.log2(1.0 + h * power_w / (interference + noise_w))
 
 
 def two_timescale(
@@ -471,58 +583,102 @@ def two_timescale(
     *,
     methods: Sequence[tuple[str, str]],
     with_qa: bool = True,
+    policy: str = "eager",
+    window_s: float | None = None,
+    noise_power_w: float | None = None,
+    details: list[dict[str, Any]] | None = None,
+    statistic: str = "rate",
 ) -> list[MethodResult]:
-    """Select from channel statistics, then re-allocate power on every channel snapshot.
+    """Select from channel statistics before the flight, re-allocate power during it.
 
-    Slow timescale: the method's decision on the expected gains; its set is the UAVs that
-    decision delivers (FairCen's equal-rate powers may deliver none). Fast timescale: at each
-    snapshot t the set stays fixed and gets minimal powers for the rate that finishes each
-    UAV's *remaining* bits by the deadline (remaining / (T − t)), so a UAV that fell behind
-    during a blockage catches up later; when a snapshot cannot carry the whole set, the
-    method's own lowest-priority members pause (:func:`_drop_priority`). Delivered bits
-    integrate each snapshot's rate until the next one (the last holds until the deadline).
-    Incomplete uploads are dropped from the memory and from the UAV count.
+    Slow timescale (before flight): the pilots go up first, at equal power on the statistical
+    gains (eq. pilot-overhead gives T_Pilot); then each method decides on the expected gains
+    with T − T_Pilot = the upload window (the flight, :func:`mission_window_s`). Its set is
+    the UAVs that decision delivers (FairCen's equal-rate powers may deliver none).
+
+    Fast timescale (during flight): at each snapshot t the set stays fixed; members that have
+    finished stop transmitting, the others get the minimal powers for the rate that finishes
+    their *remaining* bits by the window's end (remaining / (W − t)), so a UAV that fell
+    behind during a blockage catches up later. ``policy="eager"`` then spends the rest of the
+    budget with one common scale factor (:func:`_spend_budget`); ``"jit"`` keeps the minimal
+    powers. When a snapshot cannot carry the whole set, members it cannot serve even alone
+    pause first, then the method's own lowest-priority members (:func:`_drop_priority`).
+    Delivered bits integrate each snapshot's rate until the next one. Uploads short of their
+    payload at the window's end are incomplete: dropped from the memory and the UAV count.
     """
+    from services.allocation.problem import pilot_time
     from services.allocation.schemas import PowerRequest
     from services.allocation.service import allocate, allocate_power
 
+    if policy not in ("eager", "jit"):
+        raise ValueError(f"policy must be 'eager' or 'jit', got {policy!r}")
     sc, c = trial.scenario, trial.comm
+    noise = float(noise_power_w or c.noise_power_w)
     ch = sc.channels
     rows = [ch.uav_ids.index(u) for u in trial.ids]
-    times = np.asarray(ch.times_s) if ch.is_dynamic else np.array([0.0])
+    times = np.asarray(ch.times_s, dtype=float) if ch.is_dynamic else np.array([0.0])
     series = np.asarray(ch.h_series)[:, rows] if ch.is_dynamic else trial.h[None]
-    stats = statistical_gains(mean_path_gain(series), int(series.shape[-1]))
-    deadline = float(c.collection_time_s)
+    window = float(window_s or mission_window_s(trial))
+    if statistic == "rate":
+        p_bar = min(c.power_max_w, c.power_sum_w / len(trial.ids))
+        path_gain = rate_equivalent_path_gain(series, power_w=p_bar, noise_power_w=noise)
+    elif statistic == "mean":
+        path_gain = mean_path_gain(series)
+    else:
+        raise ValueError(f"statistic must be 'rate' or 'mean', got {statistic!r}")
+    stats = statistical_gains(path_gain, int(series.shape[-1]))
+    t_pilot = pilot_time(
+        stats,
+        np.array([trial.pilot_bits[u] for u in trial.ids]),
+        bandwidth_hz=c.bandwidth_hz,
+        noise_power_w=noise,
+        p_max_w=c.power_max_w,
+        p_sum_w=c.power_sum_w,
+    )
+    snapshot_gains = [gains_of(series[s], c.receiver, noise) for s in range(len(times))]
+    need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
     out = []
     for name, solver in methods:
-        req = allocation_request(trial, solver=solver, gains=stats)
+        req = allocation_request(
+            trial,
+            solver=solver,
+            gains=stats,
+            deadline_s=t_pilot + window,
+            pilot_time_s=t_pilot,
+            noise_power_w=noise,
+        )
         dec = allocate(req)
         sel = [u for u in dec.selected if u in set(dec.delivered)]
-        t_pilot = float(dec.pilot_time_s)
-        need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
         left = dict(need)
         rate_sum: list[float] = []
-        prio = _drop_priority(trial, solver)
+        prio = _drop_priority(trial, solver, path_gain)
         if sel:
-            starts = np.maximum(times, t_pilot)
-            ends = np.append(starts[1:], deadline)
-            for s_idx in range(len(times)):
-                dt = float(max(ends[s_idx] - starts[s_idx], 0.0))
-                t_now = float(starts[s_idx])
-                if dt <= 0 or t_now >= deadline:
+            ends = np.append(times[1:], window)
+            for s_idx, t_now in enumerate(times):
+                t_now = float(t_now)
+                dt = float(min(ends[s_idx], window) - t_now)
+                active = [u for u in sel if left[u] > need[u] * 1e-6]
+                if dt <= 0 or not active:
                     continue
-                g = gains_of(series[s_idx], c.receiver, c.noise_power_w)
-                body = allocation_request(trial, solver=solver, gains=g).model_dump()
+                g = snapshot_gains[s_idx]
+                body = allocation_request(
+                    trial, solver=solver, gains=g, deadline_s=window, noise_power_w=noise
+                ).model_dump()
                 for row in body["uavs"]:
                     u = row["id"]
-                    # remaining bits by the deadline: λ = left / ((T − t) B)
+                    # remaining bits by the window's end: λ = left / ((W − t) B)
                     row["payload_bits"] = row["pilot_bits"] + max(left[u], 0.0)
                     row["qom"], row["eta"] = max(prio[u], 0.0) + 1e-12, 1.0
                 body["pilot_time_s"] = t_now
-                pr = allocate_power(PowerRequest(**body, selected=sel))
-                for u in sel:
-                    left[u] -= float(pr.rate_bps.get(u, 0.0)) * dt
-                rate_sum.append(float(sum(pr.rate_bps.get(u, 0.0) for u in sel)))
+                pr = allocate_power(PowerRequest(**body, selected=active))
+                p = np.array([pr.power_w[u] for u in trial.ids])
+                if policy == "eager":
+                    p = _spend_budget(p, c.power_max_w, c.power_sum_w)
+                rate = _rates_bps(g, p, c.bandwidth_hz, noise)
+                for i, u in enumerate(trial.ids):
+                    if u in active:
+                        left[u] -= float(rate[i]) * dt
+                rate_sum.append(float(rate.sum()))
         complete = [u for u in sel if left[u] <= need[u] * 1e-5]
         r = MethodResult(
             name=name,
@@ -533,31 +689,74 @@ def two_timescale(
             sum_rate_bps=float(np.mean(rate_sum)) if rate_sum else 0.0,
             feasible=len(complete) == len(dec.selected),
         )
+        if details is not None:
+            details.append(
+                {
+                    "method": name,
+                    "slow_set": sel,
+                    "complete": complete,
+                    "left_bits": {u: max(left[u], 0.0) for u in sel},
+                    "pilot_time_s": t_pilot,
+                    "window_s": window,
+                }
+            )
         if with_qa:
             r.qa_accuracy, r.per_type = trial.ask(list(trial.m0) + complete)
         out.append(r)
     return out
 
 
-def mu_region(trial: Trial, mus: Sequence[float]) -> list[dict[str, float]]:
-    """Fig. 8(a): the accuracy–rate operating points of problem Q over μ."""
-    from services.allocation.service import allocate
+def mu_region(
+    trial: Trial, mus: Sequence[float], *, fine_grid: int = 1001
+) -> dict[str, list[dict[str, Any]]]:
+    """Fig. 8(a): the accuracy–rate region of problem Q and its μ-boundary.
+
+    Problem Q maximises a weighted sum μΨ̄ + (1 − μ)R̄, so each μ picks a vertex of the convex
+    hull of the candidate operating points; a coarse μ grid shows only the vertices whose
+    μ-interval contains a grid value (two, when Σ η·QoM sits on one or two UAVs). So the
+    candidate family is built once (``tradeoff.candidate_points``, the same family `/allocate`
+    with ``mu`` searches), every candidate gets its QA accuracy (the region), the boundary is
+    read off a ``fine_grid``-point μ grid (each distinct vertex with the μ-interval it wins),
+    and ``mus`` gives the per-μ table. Returns ``{"points", "candidates", "boundary"}``.
+    """
+    from services.allocation.service import build_instance
+    from services.allocation.tradeoff import best_for_mu, candidate_points, normalise
 
     c = trial.comm
     g = gains_of(trial.h, c.receiver, c.noise_power_w)
+    inst = build_instance(allocation_request(trial, solver="pso", gains=g))
+    a, r, points = candidate_points(inst)
+
+    def sel(p: Any) -> list[str]:
+        return [inst.ids[i] for i in np.flatnonzero(p.mask)]
+
+    def row(p: Any) -> dict[str, Any]:
+        acc, _ = trial.ask(list(trial.m0) + sel(p))
+        psi_bar, rate_bar = normalise(p, a, r)
+        return {
+            "qa_accuracy": acc,
+            "sum_rate_bps": float(p.rate_bps),
+            "psi": float(p.psi),
+            "psi_bar": float(psi_bar),
+            "rate_bar": float(rate_bar),
+            "uavs": len(sel(p)),
+            "selected": sel(p),
+        }
+
+    candidates = [row(p) for p in points]
     pts = []
     for mu in mus:
-        resp = allocate(allocation_request(trial, solver="pso", gains=g, mu=float(mu)))
-        acc, _ = trial.ask(list(trial.m0) + list(resp.selected))
-        pts.append(
-            {
-                "mu": float(mu),
-                "qa_accuracy": acc,
-                "sum_rate_bps": float(resp.sum_rate_bps),
-                "uavs": len(resp.selected),
-            }
-        )
-    return pts
+        p, _ = best_for_mu(points, a, r, float(mu))
+        pts.append({"mu": float(mu), **row(p)})
+    boundary: list[dict[str, Any]] = []
+    for mu in np.linspace(0.0, 1.0, fine_grid):
+        p, _ = best_for_mu(points, a, r, float(mu))
+        key = sel(p)
+        if boundary and boundary[-1]["selected"] == key:
+            boundary[-1]["mu_max"] = float(mu)
+        else:
+            boundary.append({"mu_min": float(mu), "mu_max": float(mu), **row(p)})
+    return {"points": pts, "candidates": candidates, "boundary": boundary}
 
 
 def psum_sweep(trial: Trial, p_sums_w: Sequence[float]) -> dict[float, list[MethodResult]]:
@@ -572,7 +771,12 @@ def psum_sweep(trial: Trial, p_sums_w: Sequence[float]) -> dict[float, list[Meth
 def receiver_sweep(
     trial: Trial, deadlines_s: Sequence[float], *, noise_power_w: float = 1e-12
 ) -> dict[str, dict[float, dict[str, float]]]:
-    """Fig. 10: MemCen with MRC vs IRC gains at σ² = −90 dBm over the deadline T."""
+    """Fig. 10: MemCen with MRC vs IRC gains at σ² = −90 dBm over the deadline T.
+
+    Same trial, exam scores and channel vectors for both receivers; only the beamformer (and
+    so the effective gains) differs. Which T values separate them is a property of the
+    channel: see ``tables.DEADLINES_S``.
+    """
     from services.allocation.service import allocate
 
     out: dict[str, dict[float, dict[str, float]]] = {}
@@ -585,7 +789,8 @@ def receiver_sweep(
                     trial, solver="pso", gains=g, deadline_s=float(t), noise_power_w=noise_power_w
                 )
             )
-            sel = list(resp.selected)
+            # "successfully delivered" (Fig. 10(d)): uploads that complete at these powers
+            sel = [u for u in resp.selected if u in set(resp.delivered)]
             out[receiver][float(t)] = {
                 "sum_score": float(sum(trial.scores[u] for u in sel)),
                 "data_gbit": float(sum(trial.payload_bits[u] for u in sel)) / 1e9,

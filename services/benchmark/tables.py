@@ -37,8 +37,14 @@ TOWN05_METHODS = (
     ("MemCen", "pso"),
 )
 P_SUMS_W = (0.1, 0.2, 0.3, 0.4)
-DEADLINES_S = (250.0, 300.0, 350.0, 400.0)
-MUS = tuple(np.round(np.linspace(0.0, 1.0, 11), 2))
+PAPER_DEADLINES_S = (250.0, 300.0, 350.0, 400.0)
+DEADLINES_S = (25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 60.0, *PAPER_DEADLINES_S)
+"""Fig. 10's T grid: the paper's 250–400 s plus the short deadlines where this channel is
+interference-limited. With N = 256 i.i.d. Rayleigh antennas, MRC leaks I_kj ≈ g_j into stream
+k against H_k ≈ N g_k, so after power control the interference is ≈ (K − 1)·γ/N times the
+noise: it dominates only for SINR targets γ ≳ N/(K − 1) ≈ 28, i.e. 1.68-Gbit Town04 uploads
+in T ≲ 35–50 s. At 250–400 s (γ ≈ 0.3–0.6) both receivers carry all ten uploads."""
+MUS = tuple(np.round(np.linspace(0.0, 1.0, 21), 2))
 FW_WORKLOADS = (1000, 1500, 2000)
 
 Say = Callable[[str], None]
@@ -53,6 +59,17 @@ class Config:
     town05_seeds: int | None = None  # default: ``seeds``
     first_seed: int = 0  # seeds are first_seed, first_seed + 1, ... (to extend a run)
     tables: Sequence[str] = ("III", "V", "VI", "8", "10")
+    name: str | None = None  # output stem; default e2e_tables, or e2e_tables_town05 without III
+    diagnose: bool = True  # Table V: per-UAV true marginal value (one extra QA set per UAV)
+    table6_seeds: int | None = None  # Table VI's 1000/1500 rows; default: Town05 seeds
+    command: str = ""  # the command line, written into the header
+
+    @property
+    def stem(self) -> str:
+        """Output file stem: ``e2e_tables`` (Town04's Table III run) unless named."""
+        if self.name:
+            return self.name
+        return "e2e_tables" if "III" in self.tables else "e2e_tables_town05"
 
     @classmethod
     def make(
@@ -63,8 +80,17 @@ class Config:
         tables: Sequence[str] | None,
         town05_seeds: int | None = None,
         first_seed: int = 0,
+        name: str | None = None,
+        diagnose: bool = True,
+        table6_seeds: int | None = None,
     ) -> Config:
-        c = cls(quick=quick, first_seed=first_seed)
+        c = cls(
+            quick=quick,
+            first_seed=first_seed,
+            name=name,
+            diagnose=diagnose,
+            table6_seeds=table6_seeds,
+        )
         if quick:  # fewer seeds only: shorter flights would make every upload feasible
             c.seeds = 2
         if seeds is not None:
@@ -78,10 +104,12 @@ class Config:
 @dataclass
 class Collected:
     table3: list[list[MethodResult]] = field(default_factory=list)
-    region: list[list[dict[str, float]]] = field(default_factory=list)
+    region: list[dict[str, list[dict[str, Any]]]] = field(default_factory=list)
     psum: list[dict[float, list[MethodResult]]] = field(default_factory=list)
     receivers: list[dict[str, dict[float, dict[str, float]]]] = field(default_factory=list)
     table5: list[list[MethodResult]] = field(default_factory=list)
+    table5_details: list[list[dict[str, Any]]] = field(default_factory=list)  # per seed, method
+    table5_diag: list[dict[str, Any]] = field(default_factory=list)  # per seed: per-UAV values
     table6: dict[int, list[list[MethodResult]]] = field(default_factory=dict)
     fw_in_memcen: list[int] = field(default_factory=list)
     ceiling3: list[float] = field(default_factory=list)  # every UAV uploaded (Town04)
@@ -144,6 +172,20 @@ def _ceiling_line(values: Sequence[float]) -> str:
     )
 
 
+def _pareto(cands: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Candidates not dominated in (Ψ, sum rate), by rate descending: the trade-off curve.
+
+    A weighted sum (problem Q) reaches only its convex-hull vertices; the points between them
+    are what the region looks like where it is not convex.
+    """
+    pts = sorted(cands, key=lambda p: (-p["sum_rate_bps"], -p["psi"]))
+    out: list[dict[str, Any]] = []
+    for p in pts:
+        if not out or p["psi"] > out[-1]["psi"] + 1e-12:
+            out.append(p)
+    return out
+
+
 def _plot_region(c: Collected, out: Path) -> Path:
     import matplotlib
 
@@ -152,16 +194,43 @@ def _plot_region(c: Collected, out: Path) -> Path:
 
     fig, axes = plt.subplots(1, 4, figsize=(17, 4), constrained_layout=True)
     ax = axes[0]
-    for pts in c.region:
-        ax.plot(
-            [p["sum_rate_bps"] / 1e6 for p in pts],
-            [100 * p["qa_accuracy"] for p in pts],
-            "o-",
-            alpha=0.5,
+    for i, run in enumerate(c.region):
+        cand = run.get("candidates", [])
+        ax.scatter(
+            [p["sum_rate_bps"] / 1e6 for p in cand],
+            [100 * p["qa_accuracy"] for p in cand],
+            s=10,
+            color="0.7",
+            label="candidate points" if i == 0 else None,
         )
+        bnd = run.get("boundary") or run.get("points", [])
+        (line,) = ax.plot(
+            [p["sum_rate_bps"] / 1e6 for p in bnd],
+            [100 * p["qa_accuracy"] for p in bnd],
+            "o-",
+            alpha=0.6,
+            label="μ-boundary (Q)" if i == 0 else None,
+        )
+        par = _pareto(cand)
+        if len(par) > 2:
+            ax.plot(
+                [p["sum_rate_bps"] / 1e6 for p in par],
+                [100 * p["qa_accuracy"] for p in par],
+                "x--",
+                color=line.get_color(),
+                alpha=0.5,
+                label="Pareto (Ψ, rate)" if i == 0 else None,
+            )
     ax.set_xlabel("sum rate (Mbps)")
     ax.set_ylabel("QA accuracy (%)")
-    ax.set_title("(a) accuracy–rate region over μ")
+    ax.set_title("(a) accuracy–rate region, μ-boundary per seed")
+    ax.legend(fontsize=7)
+    if not c.psum:
+        for ax in axes[1:]:
+            ax.set_visible(False)
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+        return out
     names = [m.name for m in next(iter(c.psum[0].values()))]
     for k, (key, label) in enumerate(
         [("sum_score", "sum GAE score"), ("uavs", "selected UAVs"), ("rate", "sum rate (Mbps)")]
@@ -209,9 +278,15 @@ def _plot_receivers(c: Collected, out: Path) -> Path:
             (axes[0], "sum_score", "sum GAE score"),
             (axes[1], "data_gbit", "delivered data (Gbit)"),
         ):
-            ys = [np.mean([run[receiver][t][key] for run in c.receivers]) for t in DEADLINES_S]
-            ax.plot(DEADLINES_S, ys, "o-", label=receiver.upper())
-            ax.set_xlabel("T (s)")
+            ts = sorted({t for run in c.receivers for t in run[receiver]})
+            ys = [
+                np.mean([run[receiver][t][key] for run in c.receivers if t in run[receiver]])
+                for t in ts
+            ]
+            # categorical x: the short deadlines and the paper's 250–400 s side by side
+            ax.plot(range(len(ts)), ys, "o-", label=receiver.upper())
+            ax.set_xticks(range(len(ts)), [f"{t:.0f}" for t in ts])
+            ax.set_xlabel("T (s) (not to scale; the paper's are 250–400 s)")
             ax.set_ylabel(label)
     axes[0].legend()
     fig.suptitle("MRC vs IRC at σ² = −90 dBm (MemCen)")
@@ -280,70 +355,115 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
     fw = config.town05_frames or 2000
     workloads = [w * fw // 2000 for w in FW_WORKLOADS] if "VI" in config.tables else [fw]
     seeds05 = config.seeds if config.town05_seeds is None else config.town05_seeds
+    seeds6 = seeds05 if config.table6_seeds is None else min(config.table6_seeds, seeds05)
+    jobs05 = [(seed, fw) for seed in range(config.first_seed, config.first_seed + seeds05)]
+    jobs06 = [
+        (seed, w)
+        for seed in range(config.first_seed, config.first_seed + seeds6)
+        for w in workloads
+        if w != fw
+    ]
     prog = _Progress(
-        (config.seeds if town04 else 0) + (seeds05 * len(workloads) if town05 else 0), say
+        (config.seeds if town04 else 0) + ((len(jobs05) + len(jobs06)) if town05 else 0), say
     )
+
+    def town05_job(seed: int, w: int) -> None:
+        t0 = time.perf_counter()
+        trial = _town05_trial(env, seed, fw_frames=fw, fw_cap=w)
+        try:
+            t1 = time.perf_counter()
+            methods = TOWN05_METHODS if w == fw else (("MemCen", "pso"),)
+            details: list[dict[str, Any]] = []
+            res = two_timescale(trial, methods=methods, details=details)
+            if w == fw:
+                c.table5.append(res)
+                c.table5_details.append(details)
+                c.ceiling5.append(trial.ask(trial.ids)[0])
+                if config.diagnose:
+                    c.table5_diag.append(_uav_values(trial))
+                fws = {u.id for u in trial.scenario.uavs if u.platform == "fixed_wing"}
+                c.fw_in_memcen.append(len(set(res[-1].selected) & fws))
+            if "VI" in config.tables:
+                c.table6.setdefault(w, []).append([r for r in res if r.name == "MemCen"])
+            trial.timings_s["methods+QA"] = time.perf_counter() - t1
+        finally:
+            trial.close()
+        c.timings["town05"] = c.timings.get("town05", 0.0) + time.perf_counter() - t0
+        _checkpoint(out_dir, c, config, t_all)
+        prog.step(
+            f"town05 seed {seed} FW {w}: "
+            + ", ".join(f"{m.name} {100 * (m.qa_accuracy or 0):.0f}%" for m in res),
+            trial,
+        )
+
+    def town04_job(seed: int) -> None:
+        t0 = time.perf_counter()
+        trial = run_trial(env, preset="town04", seed=seed, frames_per_uav=config.town04_frames)
+        try:
+            t1 = time.perf_counter()
+            if "III" in config.tables:
+                c.table3.append(evaluate_methods(trial))
+                c.ceiling3.append(trial.ask(trial.ids)[0])
+            if "8" in config.tables:
+                c.region.append({"seed": seed, **mu_region(trial, MUS)})
+                c.psum.append(psum_sweep(trial, P_SUMS_W))
+            if "10" in config.tables:
+                c.receivers.append(receiver_sweep(trial, DEADLINES_S))
+            trial.timings_s["methods+QA"] = time.perf_counter() - t1
+        finally:
+            trial.close()
+        c.timings["town04"] = c.timings.get("town04", 0.0) + time.perf_counter() - t0
+        _checkpoint(out_dir, c, config, t_all)
+        prog.step(
+            f"town04 seed {seed}: "
+            + (
+                ", ".join(f"{m.name} {100 * (m.qa_accuracy or 0):.0f}%" for m in c.table3[-1])
+                if "III" in config.tables
+                else "Fig. 8 / 10 done"
+            ),
+            trial,
+        )
+
     try:
-        if town04:
-            t0 = time.perf_counter()
-            for seed in range(config.first_seed, config.first_seed + config.seeds):
-                trial = run_trial(
-                    env, preset="town04", seed=seed, frames_per_uav=config.town04_frames
-                )
-                try:
-                    t1 = time.perf_counter()
-                    c.table3.append(evaluate_methods(trial))
-                    c.ceiling3.append(trial.ask(trial.ids)[0])
-                    if "8" in config.tables:
-                        c.region.append(mu_region(trial, MUS))
-                        c.psum.append(psum_sweep(trial, P_SUMS_W))
-                    if "10" in config.tables:
-                        c.receivers.append(receiver_sweep(trial, DEADLINES_S))
-                    trial.timings_s["methods+QA"] = time.perf_counter() - t1
-                finally:
-                    trial.close()
-                c.timings["town04"] = time.perf_counter() - t0
-                _checkpoint(out_dir, c, config, t_all)
-                prog.step(
-                    f"town04 seed {seed}: "
-                    + ", ".join(
-                        f"{m.name} {100 * (m.qa_accuracy or 0):.0f}%" for m in c.table3[-1]
-                    ),
-                    trial,
-                )
-            c.timings["town04"] = time.perf_counter() - t0
+        # Table V first (the headline), then Town04's figures, then Table VI's other workloads
         if town05:
-            t0 = time.perf_counter()
-            for seed in range(config.first_seed, config.first_seed + seeds05):
-                for w in workloads:
-                    trial = _town05_trial(env, seed, fw_frames=fw, fw_cap=w)
-                    try:
-                        t1 = time.perf_counter()
-                        methods = TOWN05_METHODS if w == fw else (("MemCen", "pso"),)
-                        res = two_timescale(trial, methods=methods)
-                        if w == fw:
-                            c.table5.append(res)
-                            c.ceiling5.append(trial.ask(trial.ids)[0])
-                            fws = {u.id for u in trial.scenario.uavs if u.platform == "fixed_wing"}
-                            c.fw_in_memcen.append(len(set(res[-1].selected) & fws))
-                        c.table6.setdefault(w, []).append([r for r in res if r.name == "MemCen"])
-                        trial.timings_s["methods+QA"] = time.perf_counter() - t1
-                    finally:
-                        trial.close()
-                    c.timings["town05"] = time.perf_counter() - t0
-                    _checkpoint(out_dir, c, config, t_all)
-                    prog.step(
-                        f"town05 seed {seed} FW {w}: "
-                        + ", ".join(f"{m.name} {100 * (m.qa_accuracy or 0):.0f}%" for m in res),
-                        trial,
-                    )
-            c.timings["town05"] = time.perf_counter() - t0
+            for seed, w in jobs05:
+                town05_job(seed, w)
+        if town04:
+            for seed in range(config.first_seed, config.first_seed + config.seeds):
+                town04_job(seed)
+        if town05:
+            for seed, w in jobs06:
+                town05_job(seed, w)
     finally:
         env.stop()
         shutil.rmtree(work, ignore_errors=True)
     c.timings["total"] = time.perf_counter() - t_all
     c.timings["load_avg_1min_end"] = os.getloadavg()[0]
     return write(out_dir, c, config)
+
+
+def _uav_values(trial: Any) -> dict[str, Any]:
+    """Per UAV of a Town05 trial: GAE QoM, η, platform, and its *true* marginal value.
+
+    The marginal value is the QA accuracy of M0 ∪ {k} minus M0's (ground truth through the
+    same QA pipeline; for the report only, no method reads it).
+    """
+    base, _ = trial.ask(list(trial.m0))
+    uavs = {}
+    for u in trial.scenario.uavs:
+        acc, _ = trial.ask([*trial.m0, u.id])
+        uavs[u.id] = {
+            "platform": u.platform,
+            "region": u.region,
+            "qom": trial.qoms[u.id],
+            "eta": trial.eta[u.id],
+            "marginal": acc - base,
+            "targets": sorted(
+                o.label for o in trial.scenario.objects if o.target and u.id in o.seen_by
+            ),
+        }
+    return {"seed": trial.seed, "m0": list(trial.m0), "m0_accuracy": base, "uavs": uavs}
 
 
 def _checkpoint(out_dir: Path, c: Collected, config: Config, t_all: float) -> None:
@@ -366,13 +486,109 @@ def _town05_trial(env: Env, seed: int, *, fw_frames: int, fw_cap: int) -> Any:
     )
 
 
+def _town04_done(c: Collected) -> int:
+    """Town04 trials finished: Table III's, or Fig. 8's / Fig. 10's when III is not run."""
+    return max(len(c.table3), len(c.region), len(c.receivers))
+
+
+def _table5_diagnosis(c: Collected) -> list[str]:
+    """Per seed: what each method completed, with GAE's QoM and the true marginal value.
+
+    The marginal value Δ_k = acc(M0 ∪ {k}) − acc(M0) is measured through the same QA pipeline
+    (ground truth, for the report only); Spearman(QoM, Δ) says how well the exam ranked them.
+    """
+    from scipy.stats import spearmanr
+
+    names = [m.name for m in c.table5[0]]
+    out = [
+        "### Table V per seed — which UAVs each method completed",
+        "",
+        "Per UAV: `id(platform, QoM, Δ)`, Δ = true marginal QA value of adding it alone to M0 "
+        "(percentage points; ground truth, no method reads it); ✗ = selected before flight "
+        "but incomplete. ρ = Spearman(QoM, Δ) over the non-M0 UAVs.",
+        "",
+        "| seed | M0 (acc.) | ρ | " + " | ".join(names) + " |",
+        "|---|---|---|" + "---|" * len(names),
+    ]
+    rhos = []
+    for i, diag in enumerate(c.table5_diag):
+        if i >= len(c.table5):
+            break
+        u = diag["uavs"]
+        cand = [k for k in u if k not in diag["m0"]]
+        q = [u[k]["qom"] for k in cand]
+        d = [u[k]["marginal"] for k in cand]
+        rho = (
+            float(spearmanr(q, d).statistic)
+            if len(set(q)) > 1 and len(set(d)) > 1
+            else float("nan")
+        )
+        rhos.append(rho)
+
+        def tag(k: str, u: dict[str, Any] = u) -> str:
+            v = u[k]
+            return f"{k[-2:]}({v['platform'][0]}, {v['qom']:.1f}, {100 * v['marginal']:+.0f})"
+
+        cells = []
+        for j, r in enumerate(c.table5[i]):
+            det = c.table5_details[i][j] if i < len(c.table5_details) else {}
+            failed = [k for k in det.get("slow_set", []) if k not in r.selected]
+            cells.append(
+                f"{100 * (r.qa_accuracy or 0):.0f} %: "
+                + (" ".join(tag(k) for k in r.selected) or "–")
+                + ("".join(f" ✗{k[-2:]}" for k in failed))
+            )
+        md_m0 = ",".join(k[-2:] for k in diag["m0"])
+        out.append(
+            f"| {diag['seed']} | {md_m0} ({100 * diag['m0_accuracy']:.0f} %) | {rho:.2f} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    ok = [r for r in rhos if np.isfinite(r)]
+    # where the value sits: true marginal value by region (urban = core, near the server)
+    by_region: dict[str, list[float]] = {}
+    for diag in c.table5_diag:
+        for k, v in diag["uavs"].items():
+            if k not in diag["m0"]:
+                by_region.setdefault(v["region"], []).append(100 * v["marginal"])
+    n = min(len(c.table5), len(c.table5_diag))
+    i_mem = names.index("MemCen") if "MemCen" in names else None
+    same = {}
+    if i_mem is not None:
+        for j, name in enumerate(names):
+            if j != i_mem:
+                same[name] = sum(
+                    sorted(c.table5[i][j].selected) == sorted(c.table5[i][i_mem].selected)
+                    for i in range(n)
+                )
+    out += [
+        "",
+        "True marginal value Δ of a non-M0 UAV by region: "
+        + "; ".join(
+            f"{reg} {np.mean(v):+.1f} ± {np.std(v):.1f} points (n = {len(v)})"
+            for reg, v in sorted(by_region.items())
+        )
+        + ". Seeds on which a method completed exactly MemCen's set: "
+        + ", ".join(f"{k} {v}/{n}" for k, v in same.items())
+        + ".",
+        "",
+        f"Mean Spearman(QoM, Δ) over seeds: {np.mean(ok):.2f} ({len(ok)} seeds with a defined ρ)."
+        if ok
+        else "Spearman(QoM, Δ) undefined on every seed (constant QoM or Δ).",
+        "",
+    ]
+    return out
+
+
 def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
+    out_dir.mkdir(parents=True, exist_ok=True)
     md = [
         "# LAQA end-to-end benchmark",
         "",
-        "seeds completed: Town04 "
+        (f"Command: `{config.command}`. " if config.command else "")
+        + "Seeds completed: Town04 "
         + (
-            f"{len(c.table3)} of {config.seeds}"
+            f"{_town04_done(c)} of {config.seeds}"
             if {"III", "8", "10"} & set(config.tables)
             else "not run"
         )
@@ -406,18 +622,62 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
         files["table3_png"] = str(
             _plot_methods(c.table3, "Town04 QA accuracy", out_dir / "table3_town04.png")
         )
-    if c.psum and c.region:
-        files["fig8_png"] = str(_plot_region(c, out_dir / "fig8_region_psum.png"))
-        md += ["## Fig. 8 — accuracy–rate region over μ and the P_sum sweep", ""]
-        md += ["| μ | QA accuracy | sum rate (Mbps) | UAVs |", "|---|---|---|---|"]
+    if c.region:
+        md += [
+            "## Fig. 8(a) — accuracy–rate region of problem Q over μ (Town04, P_sum = 300 mW)",
+            "",
+            "Q maximises μΨ̄ + (1 − μ)R̄, a weighted sum, so every μ lands on a vertex of the "
+            "convex hull of the candidate operating points; the old 11-value μ grid showed two "
+            "of them (ComCen's point for μ ≤ 0.4, MemCen's for μ ≥ 0.5). Now the whole candidate "
+            "family gets a QA accuracy (grey dots in the PNG: the region), the boundary is read "
+            "off a 1001-value μ grid (each distinct vertex with the μ-interval it wins), and the "
+            "table uses 21 μ values. Channel, budget and exam are Table III's (the paper's "
+            "Fig. 8(a) is the same ten-UAV Town04 scenario). How many vertices there are is "
+            "set by Σ η·QoM: when GAE gives QoM > 0 to one or two UAVs, Ψ takes few values.",
+            "",
+            "| μ | QA accuracy | sum rate (Mbps) | UAVs | Ψ = Σ η·QoM |",
+            "|---|---|---|---|---|",
+        ]
         for j, mu in enumerate(MUS):
+            pts = [r["points"][j] for r in c.region if j < len(r["points"])]
             md.append(
-                f"| {mu:.1f} | {_pct([r[j]['qa_accuracy'] for r in c.region])} | "
-                f"{_ms([r[j]['sum_rate_bps'] / 1e6 for r in c.region])} | "
-                f"{_ms([r[j]['uavs'] for r in c.region])} |"
+                f"| {mu:.2f} | {_pct([p['qa_accuracy'] for p in pts])} | "
+                f"{_ms([p['sum_rate_bps'] / 1e6 for p in pts])} | "
+                f"{_ms([p['uavs'] for p in pts])} | {_ms([p['psi'] for p in pts], '{:.3f}')} |"
             )
+        nb = [len(r.get("boundary", [])) for r in c.region]
+        nc = [len(r.get("candidates", [])) for r in c.region]
+        npar = [len(_pareto(r.get("candidates", []))) for r in c.region]
+        md += [
+            "",
+            f"Boundary vertices per seed (1001-value μ grid): {_ms(nb, '{:.1f}')} "
+            f"(min {min(nb) if nb else 0}, max {max(nb) if nb else 0}); candidate points per "
+            f"seed: {_ms(nc, '{:.1f}')}; of these not dominated in (Ψ, sum rate): "
+            f"{_ms(npar, '{:.1f}')}. With Ψ̄ and R̄ normalised to the two endpoints, A scores μ "
+            "and R scores 1 − μ, so they swap at μ = 0.5 unless some candidate lies above the "
+            "A–R line (Ψ̄ + R̄ > 1); Pareto points below it are real trade-offs a weighted sum "
+            "cannot reach (the region is not convex there).",
+            "",
+            "| seed | boundary: μ-interval → QA accuracy / sum rate (Mbps) / UAVs | Pareto "
+            "(Ψ, rate) points: QA accuracy / sum rate (Mbps) / UAVs |",
+            "|---|---|---|",
+        ]
+        for i, r in enumerate(c.region):
+            cells = "; ".join(
+                f"[{b['mu_min']:.3f}, {b['mu_max']:.3f}] → {100 * b['qa_accuracy']:.0f} % / "
+                f"{b['sum_rate_bps'] / 1e6:.1f} / {b['uavs']}"
+                for b in r.get("boundary", [])
+            )
+            par = "; ".join(
+                f"{100 * p['qa_accuracy']:.0f} % / {p['sum_rate_bps'] / 1e6:.1f} / {p['uavs']}"
+                for p in _pareto(r.get("candidates", []))
+            )
+            md.append(f"| {r.get('seed', i)} | {cells} | {par} |")
+        md.append("")
+    if c.psum:
         names = [m.name for m in next(iter(c.psum[0].values()))]
-        md += ["", "| P_sum (mW) | " + " | ".join(f"{n} score / UAVs / Mbps" for n in names) + " |"]
+        md += ["## Fig. 8(b)–(d) — the P_sum sweep (Town04, allocation only)", ""]
+        md += ["| P_sum (mW) | " + " | ".join(f"{n} score / UAVs / Mbps" for n in names) + " |"]
         md.append("|---|" + "---|" * len(names))
         for p in P_SUMS_W:
             cells = []
@@ -430,24 +690,60 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
                 )
             md.append(f"| {1000 * p:.0f} | " + " | ".join(cells) + " |")
         md.append("")
+    if c.region:
+        files["fig8_png"] = str(_plot_region(c, out_dir / "fig8_region_psum.png"))
     if c.receivers:
         files["fig10_png"] = str(_plot_receivers(c, out_dir / "fig10_mrc_irc.png"))
-        md += ["## Fig. 10 — MRC vs IRC at σ² = −90 dBm (MemCen)", ""]
-        md += ["| T (s) | MRC score | IRC score | MRC data (Gbit) | IRC data (Gbit) |"]
-        md.append("|---|---|---|---|---|")
-        for t in DEADLINES_S:
+        md += [
+            "## Fig. 10 — MRC vs IRC at σ² = −90 dBm (MemCen, Town04)",
+            "",
+            "Same trial, exam and channel vectors for both receivers; only the beamformer "
+            "differs. The paper's T = 250–400 s are kept, and shorter deadlines are added "
+            "because this channel is interference-limited only there: with N = 256 i.i.d. "
+            "Rayleigh antennas MRC leaks I_kj ≈ g_j into stream k against H_k ≈ N·g_k, so "
+            "after power control the interference is ≈ (K − 1)·γ/N times the noise. It "
+            "dominates only for SINR targets γ ≳ N/(K − 1) ≈ 28, i.e. 1.68-Gbit uploads in "
+            "T ≲ 35–50 s; at 250–400 s (γ ≈ 0.3–0.6) both receivers carry all ten uploads "
+            "(rows marked *paper*). Delivered data counts uploads that complete.",
+            "",
+            "| T (s) | MRC score | IRC score | MRC data (Gbit) | IRC data (Gbit) | MRC UAVs | "
+            "IRC UAVs |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        ts = sorted({t for run in c.receivers for t in run["mrc"]})
+        for t in ts:
+            runs = [run for run in c.receivers if t in run["mrc"]]
 
-            def m(rx: str, key: str, t: float = t) -> str:
-                return _ms([run[rx][t][key] for run in c.receivers], "{:.1f}")
+            def m(rx: str, key: str, t: float = t, runs: list = runs) -> str:
+                return _ms([run[rx][t][key] for run in runs], "{:.1f}")
 
+            tag = " *paper*" if t in PAPER_DEADLINES_S else ""
             md.append(
-                f"| {t:.0f} | {m('mrc', 'sum_score')} | {m('irc', 'sum_score')} | "
-                f"{m('mrc', 'data_gbit')} | {m('irc', 'data_gbit')} |"
+                f"| {t:.0f}{tag} | {m('mrc', 'sum_score')} | {m('irc', 'sum_score')} | "
+                f"{m('mrc', 'data_gbit')} | {m('irc', 'data_gbit')} | {m('mrc', 'uavs')} | "
+                f"{m('irc', 'uavs')} |"
             )
         md.append("")
     if c.table5:
         md += [
             "## Table V — dynamic Town05 (blockage, 4 fixed-wing + 6 multirotor, two-timescale)",
+            "",
+            "Setup (paper §V-D): a 200-s mission; the server selects *before flight* from the "
+            "GAE QoM and channel statistics, and adapts powers *during flight* on each 1-s CSI "
+            "snapshot with the set fixed. So the pilots and the exam come first (T_Pilot by "
+            "eq. pilot-overhead on the statistics), and the upload window is the flight: "
+            "T − T_Pilot = 200 s, over the snapshots the trajectories give. (The earlier runs "
+            "used Town04's T = 600 s: the last snapshot then held for 400 s after the flight "
+            "and decided what got through.) Statistics: per link, the gain whose rate at the "
+            "pilot power p̄ equals the mean per-snapshot rate over the planned trajectory "
+            "(the mean gain overstates a blocked link's throughput by Jensen; it made the "
+            "slow-timescale sets supersets of what could finish). Fast timescale, the same for "
+            "every method: finished members stop; the others get minimal powers for "
+            "remaining / (W − t), then the leftover budget is spent with one common scale "
+            "factor (each SINR rises, uploads run ahead while the link is good). A snapshot "
+            "that cannot carry the set pauses members it cannot serve alone, then each "
+            "method's own lowest-priority ones. An upload short of its payload at the end of "
+            "the window is incomplete: not in the memory, not counted in UAVs.",
             "",
             method_table(c.table5, paper=PAPER_TOWN05),
             "",
@@ -457,6 +753,26 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             _ceiling_line(c.ceiling5),
             "",
         ]
+        if c.table5_details:
+            names = [m.name for m in c.table5[0]]
+            md += [
+                "Selected before flight → completed (mean over seeds), and T_Pilot:",
+                "",
+                "| method | selected before flight | completed | incomplete |",
+                "|---|---|---|---|",
+            ]
+            for i, n in enumerate(names):
+                rows = [d[i] for d in c.table5_details if i < len(d)]
+                slow = [len(r["slow_set"]) for r in rows]
+                done = [len(r["complete"]) for r in rows]
+                md.append(
+                    f"| {n} | {_ms(slow)} | {_ms(done)} | "
+                    f"{_ms([a - b for a, b in zip(slow, done, strict=True)])} |"
+                )
+            tp = [d[0]["pilot_time_s"] for d in c.table5_details if d]
+            md += ["", f"T_Pilot: {_ms(tp, '{:.1f}')} s before the 200-s window.", ""]
+        if c.table5_diag:
+            md += _table5_diagnosis(c)
         files["table5_png"] = str(
             _plot_methods(c.table5, "Town05 QA accuracy", out_dir / "table5_town05.png")
         )
@@ -476,7 +792,9 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             )
         md.append("")
     text = "\n".join(md)
-    (out_dir / "e2e_tables.md").write_text(text + "\n")
+    md_path = out_dir / f"{config.stem}.md"
+    md_path.write_text(text + "\n")
+    files["tables_md"] = str(md_path)
     raw = {
         "config": {
             "seeds": config.seeds,
@@ -484,10 +802,14 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             "first_seed": config.first_seed,
             "quick": config.quick,
             "tables": list(config.tables),
+            "table6_seeds": config.table6_seeds,
+            "command": config.command,
         },
         "timings_s": c.timings,
         "table3": [[m.as_dict() for m in run] for run in c.table3],
         "table5": [[m.as_dict() for m in run] for run in c.table5],
+        "table5_details": c.table5_details,
+        "table5_diag": c.table5_diag,
         "table6": {str(w): [[m.as_dict() for m in run] for run in v] for w, v in c.table6.items()},
         "region": c.region,
         "psum": [
@@ -501,7 +823,8 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
         ],
         "files": files,
     }
-    (out_dir / "e2e_results.json").write_text(json.dumps(raw, indent=1))
+    json_name = "e2e_results.json" if config.stem == "e2e_tables" else f"{config.stem}.json"
+    (out_dir / json_name).write_text(json.dumps(raw, indent=1))
     return {"markdown": text, "files": files, "timings_s": c.timings}
 
 
@@ -515,8 +838,11 @@ def load(path: Path) -> tuple[Collected, dict[str, Any]]:
     c = Collected(
         table3=runs(raw.get("table3", [])),
         table5=runs(raw.get("table5", [])),
+        table5_details=raw.get("table5_details", []),
+        table5_diag=raw.get("table5_diag", []),
         table6={int(w): runs(v) for w, v in raw.get("table6", {}).items()},
-        region=raw.get("region", []),
+        # older files hold the per-μ points only, as a list per seed
+        region=[r if isinstance(r, dict) else {"points": r} for r in raw.get("region", [])],
         psum=[
             {float(p): [MethodResult(**m) for m in rows] for p, rows in run.items()}
             for run in raw.get("psum", [])
@@ -533,7 +859,7 @@ def load(path: Path) -> tuple[Collected, dict[str, Any]]:
     return c, raw.get("config", {})
 
 
-def merge(out_dir: Path, paths: Sequence[Path]) -> dict[str, Any]:
+def merge(out_dir: Path, paths: Sequence[Path], *, name: str | None = None) -> dict[str, Any]:
     """Concatenate the seeds of several runs (e.g. one extended with ``first_seed``) and write.
 
     Sections a run lacks (Fig. 8(b)–(d) from an older results file) are left out rather than
@@ -544,6 +870,8 @@ def merge(out_dir: Path, paths: Sequence[Path]) -> dict[str, Any]:
     for part, _ in parts:
         c.table3 += part.table3
         c.table5 += part.table5
+        c.table5_details += part.table5_details
+        c.table5_diag += part.table5_diag
         for w, v in part.table6.items():
             c.table6.setdefault(w, []).extend(v)
         c.region += part.region
@@ -558,16 +886,22 @@ def merge(out_dir: Path, paths: Sequence[Path]) -> dict[str, Any]:
     loads = [p.timings.get("load_avg_1min_start", 0.0) for p, _ in parts]
     c.timings["load_avg_1min_start"] = float(np.mean(loads)) if loads else 0.0
     c.timings["load_avg_1min_end"] = float(parts[-1][0].timings.get("load_avg_1min_end", 0.0))
-    if len(c.psum) != len(c.table3):
+    if len(c.psum) != _town04_done(c):
         c.psum = []
     if len(c.ceiling3) != len(c.table3):
         c.ceiling3 = []
     if len(c.ceiling5) != len(c.table5):
         c.ceiling5 = []
+    if len(c.table5_details) != len(c.table5):
+        c.table5_details = []
+    if len(c.table5_diag) != len(c.table5):
+        c.table5_diag = []
     cfg = Config(
-        seeds=len(c.table3),
+        seeds=_town04_done(c),
         town05_seeds=len(c.table5),
         tables=tuple(sorted({t for _, k in parts for t in k.get("tables", [])})),
+        name=name,
+        command=" + ".join(k.get("command", "") for _, k in parts if k.get("command")),
     )
     return write(out_dir, c, cfg)
 

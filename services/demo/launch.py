@@ -112,7 +112,11 @@ class LocalStack:
         s = self.settings
         s.data_dir.mkdir(parents=True, exist_ok=True)
         if s.embedded_milvus:  # else: a Milvus that runs already (tests share one)
-            self.milvus = MilvusLiteServer(data_dir=s.milvus_data_dir, port=s.milvus_port)
+            self.milvus = MilvusLiteServer(
+                data_dir=s.milvus_data_dir,
+                port=s.milvus_port,
+                fast_search=s.milvus_lite_fast_search,
+            )
             self.milvus.start(log_path=self.log_dir / "milvus.log")
         upgrade(s.database_url)
         env = stack_env(s)

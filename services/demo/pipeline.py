@@ -179,6 +179,14 @@ def run_demo(
             ),
         )
 
+        # ρ of the longest flight (gae_pilot_ratio); the stack's fleet picks them by
+        # gae_pilot_sampling (key-frame pairs by default)
+        from services.gae.pilots import pilot_count
+
+        pilots_per_uav = max(
+            pilot_count(len(fleet.frames(u)), ratio=s.gae_pilot_ratio) for u in ids
+        )
+
         def one_round() -> dict[str, Any]:
             body = {
                 "fleet": {
@@ -189,7 +197,7 @@ def run_demo(
                 },
                 "solver": solver,
                 "budgets": _budgets(scenario),
-                "exam": {"questions_per_uav": 10, "pilots_per_uav": 10},
+                "exam": {"questions_per_uav": 10, "pilots_per_uav": pilots_per_uav},
             }
             acc = api.request("POST", "/rounds", json=body)
             return wait_round(

@@ -12,6 +12,7 @@ the memory) so :func:`services.gae.scoring.judge_exam` can judge it by content.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -60,9 +61,23 @@ def outcome_from_agent(result: Any) -> RunOutcome:
         "time": getattr(result, "time", None),
         "text": getattr(result, "answer", ""),
         "match": _match_grade(trace),
-        "support": _support(result, evidence),
+        "support": _support(result, evidence, checked=_corroboration(trace)),
     }
     return RunOutcome(answer=answer, evidence=evidence, rounds=rounds)
+
+
+def _corroboration(trace: Sequence[Any]) -> dict[int, str] | None:
+    """The agent's verdict per sighting it checked against its neighbours, or None when it
+    checked none (every sighting vouched for by another, or no corroboration step)."""
+    out: dict[int, str] = {}
+    seen = False
+    for step in trace:
+        if isinstance(step, dict) and step.get("step") == "corroboration":
+            seen = True
+            for c in step.get("checked") or []:
+                if isinstance(c, dict) and "id" in c:
+                    out[int(c["id"])] = str(c.get("verdict"))
+    return out if seen else None
 
 
 def _match_grade(trace: Sequence[Any]) -> str | None:
@@ -73,12 +88,23 @@ def _match_grade(trace: Sequence[Any]) -> str | None:
     return None
 
 
-def _support(result: Any, ids: Sequence[int]) -> list[dict[str, Any]]:
-    """Where, when and by whom the supporting frames were taken (from the memory, not the model).
+def _support(
+    result: Any, ids: Sequence[int], *, checked: dict[int, str] | None = None
+) -> list[dict[str, Any]]:
+    """Where, when and by whom the supporting frames were taken (from the memory, not the model),
+    and whether each sighting is *verified*.
 
     The judge needs them to tell "M0 knows this thing at this place" from "M0 knows another
-    one" without trusting a position or time the answering model wrote.
+    one" without trusting a position or time the answering model wrote. Verified (the exam's
+    "verified facts" standard, applied to M0 as the examiner applies it to the pilots): the
+    agent's corroboration confirmed it or found nothing that could contradict it, or another
+    supporting frame saw the same spot (within ``NEIGHBOUR_RADIUS_M``). The agent checks at
+    most a few sightings against their neighbours; when it refuted those and answered from the
+    unchecked rest, a lone unchecked sighting is as likely a caption error as the ones it
+    refuted, and is not verified.
     """
+    from services.gae.examiner import NEIGHBOUR_RADIUS_M
+
     wanted = set(ids)
     out = []
     for ev in getattr(result, "evidence", None) or []:
@@ -93,6 +119,14 @@ def _support(result: Any, ids: Sequence[int]) -> list[dict[str, Any]]:
                     "time": float(getattr(ev, "time", 0.0)),
                 }
             )
+    for s in out:
+        vouched = any(
+            o is not s
+            and math.hypot(o["xy"][0] - s["xy"][0], o["xy"][1] - s["xy"][1]) <= NEIGHBOUR_RADIUS_M
+            for o in out
+        )
+        verdict = None if checked is None else checked.get(s["id"])
+        s["verified"] = checked is None or verdict in ("confirmed", "uncontradicted") or vouched
     return out
 
 
@@ -195,8 +229,13 @@ def agent_answer_fn(
     max_rounds: int = 3,
     timeout_s: float = 30.0,
     max_attempts: int = 2,
+    llm_max_tokens: int | None = None,
 ) -> AnswerFn:
-    """The deployed QA agent over the global memory with ``round <= memory_version`` only."""
+    """The deployed QA agent over the global memory with ``round <= memory_version`` only.
+
+    ``llm_max_tokens`` is each model call's reply budget, as for ``/ask``
+    (``qa_llm_max_tokens``; None: the agent reads the setting itself).
+    """
     from services.memory.retriever import MemoryRetriever
     from services.memory.schemas import MemoryFilter
     from services.qa.agent import answer_question
@@ -217,6 +256,7 @@ def agent_answer_fn(
             max_rounds=max_rounds,
             timeout_s=timeout_s,
             max_attempts=max_attempts,
+            llm_max_tokens=llm_max_tokens,
         )
 
     return answer

@@ -2,9 +2,13 @@
 
 Random sampling is the low-complexity fallback; key-frame sampling walks the flight and keeps the
 frames whose caption embedding is most novel with respect to what is already kept, so a short
-sparse event (a burning car seen in three frames of a thousand) is not missed. Both are
-deterministic for a given input (random: for a given seed). The pilot payload
-``S̃_k = Σ_{i ∈ Ĩ_k} V_{i,k}`` feeds ``T_Pilot`` (eq. pilot-overhead).
+sparse event (a burning car seen in three frames of a thousand) is not missed. Key-frame *pairs*
+(``keyframe_pair``) need no embedding model on board: every distinct thing the UAV's own captions
+name is sent once, in a frame where the captioner names it twice in a row, together with that
+neighbouring frame, so the examiner can verify the sighting (a lone caption error arrives with a
+neighbour that refutes it); what is left of the budget is spread evenly along the flight. All are
+deterministic for a given input (random and the pair sampler's spread: for a given seed). The
+pilot payload ``S̃_k = Σ_{i ∈ Ĩ_k} V_{i,k}`` feeds ``T_Pilot`` (eq. pilot-overhead).
 """
 
 from __future__ import annotations
@@ -14,12 +18,13 @@ import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from services.errors import InvalidInput
 
-SAMPLINGS = ("random", "keyframe")
+SAMPLINGS = ("random", "keyframe", "keyframe_pair")
 
 
 @dataclass(frozen=True)
@@ -113,6 +118,99 @@ def sample_keyframes(
     return [frames[order[i]] for i in sorted(chosen)]
 
 
+def _things(caption: str, lex: Any) -> set[tuple[str, str | None, bool]]:
+    """(label, colour, is_place) of every non-negated specific mention in a caption."""
+    from services.gae.examiner import PLACE_CATEGORY, _things_in
+
+    return {
+        (m.entity.label, m.colour, m.entity.category == PLACE_CATEGORY)
+        for m in _things_in(caption, lex)
+    }
+
+
+def sample_keyframe_pairs(
+    frames: Sequence[CandidateFrame],
+    *,
+    ratio: float | None = None,
+    count: int | None = None,
+    seed: int = 0,
+) -> list[CandidateFrame]:
+    """Each distinct thing of the flight in a verifiable pair of frames, then an even spread.
+
+    What the examiner asks about is the distinct (label, colour) things the pilot captions name
+    (:func:`services.gae.examiner.extract_facts`), and it trusts a sighting only if the
+    neighbouring pilot frames (±``NEIGHBOUR_FRAMES`` frames, within ``NEIGHBOUR_RADIUS_M``) do
+    not all fail to name it. A random ρ = 1 % pilot misses a thing that is in view in 5 % of
+    the frames about half the time and never carries a neighbour. So, with the UAV's own
+    captions only (no ground truth, no model):
+
+    1. every thing gets an *anchor*: the frame naming it with the most neighbours that name it
+       too (earliest on ties), sent with its best neighbour (the one sharing the most things
+       with the anchor, the next frame on ties);
+    2. things go in order of evidence: things before places (the exam's order), things some
+       neighbour corroborates before lone mentions (mostly caption errors, which their
+       neighbour will refute), then by how many frames name them, then by first sighting;
+       pairs stop when the budget is spent;
+    3. the rest of the budget is frames evenly spaced along the flight (seeded offset), the
+       spatial context a random pilot would have given.
+
+    The budget is ``pilot_count(len(frames), ratio=..., count=...)`` frames, never more.
+    Returned in flight order.
+    """
+    from services.gae.examiner import NEIGHBOUR_FRAMES, NEIGHBOUR_RADIUS_M
+    from services.qa.lexicon import default_lexicon
+
+    n = pilot_count(len(frames), ratio=ratio, count=count)
+    if n == 0:
+        return []
+    ordered = sorted(frames, key=lambda f: (f.index, f.frame_id))
+    lex = default_lexicon()
+    things = [_things(f.caption, lex) for f in ordered]
+
+    def neighbours(i: int) -> list[int]:
+        f = ordered[i]
+        out = []
+        for j in range(max(0, i - NEIGHBOUR_FRAMES), min(len(ordered), i + NEIGHBOUR_FRAMES + 1)):
+            g = ordered[j]
+            if (
+                j != i
+                and abs(g.index - f.index) <= NEIGHBOUR_FRAMES
+                and math.hypot(g.pose[0] - f.pose[0], g.pose[1] - f.pose[1]) <= NEIGHBOUR_RADIUS_M
+            ):
+                out.append(j)
+        return out
+
+    where: dict[tuple[str, str | None, bool], list[int]] = {}
+    for i, ts in enumerate(things):
+        for t in sorted(ts, key=str):
+            where.setdefault(t, []).append(i)
+    plans = []
+    for key, hits in where.items():
+        hit_set = set(hits)
+        best = max(hits, key=lambda i: (sum(j in hit_set for j in neighbours(i)), -i))
+        near = neighbours(best)
+        support = sum(j in hit_set for j in near)
+        mate = (
+            max(near, key=lambda j: (len(things[j] & things[best]), j > best, -abs(j - best)))
+            if near
+            else None
+        )
+        plans.append(((key[2], support == 0, -len(hits), hits[0]), best, mate))
+    chosen: set[int] = set()
+    for _, best, mate in sorted(plans, key=lambda p: p[0]):
+        pair = {best} if mate is None else {best, mate}
+        if len(chosen | pair) > n:
+            break
+        chosen |= pair
+    rest = [i for i in range(len(ordered)) if i not in chosen]
+    k = n - len(chosen)
+    if k > 0 and rest:
+        step = len(rest) / k
+        offset = float(np.random.default_rng(seed).random()) * step
+        chosen |= {rest[min(len(rest) - 1, int(offset + j * step))] for j in range(k)}
+    return [ordered[i] for i in sorted(chosen)]
+
+
 def sample_pilots(
     frames: Sequence[CandidateFrame],
     *,
@@ -128,6 +226,8 @@ def sample_pilots(
         if embeddings is None:
             raise InvalidInput("keyframe sampling needs caption embeddings")
         return sample_keyframes(frames, embeddings, ratio=ratio, count=count)
+    if sampling == "keyframe_pair":
+        return sample_keyframe_pairs(frames, ratio=ratio, count=count, seed=seed)
     raise InvalidInput(
         f"sampling must be one of {SAMPLINGS}, got {sampling!r}", details={"field": "sampling"}
     )

@@ -91,7 +91,7 @@ class ExamCreate(BaseModel):
         description="Fraction ρ of the round's candidate frames used as pilots (default: all).",
     )
     pilot_count: int | None = Field(default=None, ge=1, le=100_000)
-    sampling: Literal["random", "keyframe"] = "random"
+    sampling: Literal["random", "keyframe", "keyframe_pair"] = "random"
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     examiner: Literal["extractive", "llm"] = "extractive"
     backend: Literal["extractive", "openai", "transformers"] | None = Field(

@@ -19,7 +19,13 @@ every new UAV fails every such question whatever it saw. So each answer gets a v
   only by its description, so M0 answered it as asked: it knows that such a thing exists and
   where. A further instance of something M0 knows is not the knowledge gap the exam measures;
 - ``wrong``: an answer that contradicts the key and is not backed by a strong sighting
-  (e.g. only a colourless "car" for "the black car", or a position off M0's own evidence);
+  (e.g. only a colourless "car" for "the black car", or a position off M0's own evidence),
+  or one whose only backing elsewhere is *unverified* sightings (``support[].verified`` false:
+  lone frames the agent never corroborated, :func:`services.gae.examinee._support`). The
+  examiner drops a candidate's caption errors that its neighbouring pilots refute; M0's own
+  caption errors get the same standard, so a hallucinated "blue car" in M0 does not make the
+  candidate's real blue car look known — even when it happens to answer a presence question
+  or fall in a time window;
 - ``unanswered``: no answer with evidence.
 
 ``matches`` and ``other_instance`` count as correct.
@@ -90,17 +96,23 @@ def judge_exam(qtype: str, expected: dict[str, Any], answer: dict[str, Any] | No
 
     if not answer:
         return "unanswered"
+    seen = [s for s in answer.get("support") or [] if isinstance(s, dict)]
+    place = expected.get("position")
+    here = any(_near(s.get("xy"), place, WHERE_RADIUS_M) for s in seen)
+    # records written before sightings carried "verified" count as verified
+    support = [s for s in seen if s.get("verified", True)]
     if judge(qtype, expected, answer):
-        return "matches"
+        if qtype in ("where", "which") or here or support or not seen:
+            return "matches"
+        # a "yes" or a time in the window that rests only on unverified sightings elsewhere
+        return "wrong"
     if qtype == "yes_no" or answer.get("match") == "weak":
         return "wrong"
-    support = [s for s in answer.get("support") or [] if isinstance(s, dict)]
+    if here:
+        return "matches"  # M0's own sighting is where the candidate saw it
     if not support:
         return "wrong"
-    place = expected.get("position")
-    if any(_near(s.get("xy"), place, WHERE_RADIUS_M) for s in support):
-        return "matches"  # M0's own sighting is where the candidate saw it
-    # another sighting of the described thing: the answer must agree with M0's own evidence
+    # another, verified sighting of the described thing: the answer must agree with it
     if qtype == "where":
         pos = answer.get("position")
         consistent = any(_near(pos, s.get("xy"), WHERE_RADIUS_M) for s in support)

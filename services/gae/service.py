@@ -37,7 +37,7 @@ from services.jobs import service as jobs
 from services.jobs.service import utcnow
 
 JOB_KIND = "gae_exam"
-CACHE_VERSION = 2  # 2: content-judged verdicts, things-first examiner
+CACHE_VERSION = 3  # 2: content-judged verdicts, things-first examiner; 3: verified M0 sightings
 ProgressFn = Callable[[int, int], None]
 
 
@@ -373,6 +373,7 @@ def run_exam(
                 max_rounds=settings.qa_max_rounds,
                 timeout_s=settings.qa_timeout_s,
                 max_attempts=settings.llm_max_attempts,
+                llm_max_tokens=settings.qa_llm_max_tokens,
             )
 
         def record(rec: QuestionRecord) -> None:

@@ -81,7 +81,11 @@ class LLMStats:
 
 @runtime_checkable
 class LLMBackend(Protocol):
-    """The interface the QA agent, the GAE examiner and the examinee are written against."""
+    """The interface the QA agent, the GAE examiner and the examinee are written against.
+
+    ``max_tokens=None`` means the backend's own reply budget (``llm_max_tokens``), so callers
+    that do not care (the GAE examiner) follow the deployment's setting.
+    """
 
     name: str
     model: str
@@ -91,7 +95,7 @@ class LLMBackend(Protocol):
         self,
         messages: str | Sequence[Message],
         *,
-        max_tokens: int = 512,
+        max_tokens: int | None = None,
         temperature: float = 0.0,
     ) -> str: ...
 
@@ -101,7 +105,7 @@ class LLMBackend(Protocol):
         schema: dict[str, Any],
         *,
         name: str = "reply",
-        max_tokens: int = 512,
+        max_tokens: int | None = None,
         temperature: float = 0.0,
     ) -> dict[str, Any]: ...
 

@@ -14,9 +14,10 @@ _lock = threading.Lock()
 def _key(s: Settings) -> tuple[object, ...]:
     if s.llm_backend == "openai":
         return ("openai", s.llm_base_url, s.llm_model, s.llm_api_key, s.llm_timeout_s,
-                s.llm_max_attempts, s.llm_concurrency)  # fmt: skip
+                s.llm_max_attempts, s.llm_concurrency, s.llm_max_tokens)  # fmt: skip
     return ("transformers", s.llm_transformers_model, s.llm_transformers_gguf_file,
-            s.llm_max_attempts, s.llm_concurrency, s.embedding_device)  # fmt: skip
+            s.llm_max_attempts, s.llm_concurrency, s.embedding_device,
+            s.llm_max_tokens)  # fmt: skip
 
 
 def get_llm(settings: Settings | None = None) -> LLMBackend | None:

@@ -57,7 +57,10 @@ class OpenAIBackend:
         concurrency: int = 1,
         json_mode: JsonMode = "json_schema",
         schema_hint: bool = True,
+        max_tokens: int = 512,
     ) -> None:
+        check_sampling(max_tokens, 0.0)
+        self.max_tokens = max_tokens  # the reply budget of a call that names none
         self.base_url = base_url.rstrip("/")
         self.url = f"{self.base_url}/chat/completions"
         self._model = model
@@ -78,6 +81,7 @@ class OpenAIBackend:
             timeout_s=s.llm_timeout_s,
             max_attempts=s.llm_max_attempts,
             concurrency=s.llm_concurrency,
+            max_tokens=s.llm_max_tokens,
         )
 
     def close(self) -> None:
@@ -154,9 +158,10 @@ class OpenAIBackend:
         self,
         messages: str | Sequence[Message],
         *,
-        max_tokens: int = 512,
+        max_tokens: int | None = None,
         temperature: float = 0.0,
     ) -> str:
+        max_tokens = self.max_tokens if max_tokens is None else max_tokens
         check_sampling(max_tokens, temperature)
         body = {"messages": check_messages(messages), "max_tokens": max_tokens}
         return self._request(body | {"temperature": float(temperature)}).text
@@ -167,9 +172,10 @@ class OpenAIBackend:
         schema: dict[str, Any],
         *,
         name: str = "reply",
-        max_tokens: int = 512,
+        max_tokens: int | None = None,
         temperature: float = 0.0,
     ) -> dict[str, Any]:
+        """JSON matching ``schema``; ``max_tokens`` None means the backend's ``max_tokens``."""
         return complete_json_with(
             lambda msgs, n, t: self._json_request(
                 msgs, schema, name, {"max_tokens": n, "temperature": t}
@@ -177,7 +183,7 @@ class OpenAIBackend:
             messages,
             schema,
             name=name,
-            max_tokens=max_tokens,
+            max_tokens=self.max_tokens if max_tokens is None else max_tokens,
             temperature=temperature,
             schema_hint=self.schema_hint,
             max_attempts=self.max_attempts,
@@ -189,7 +195,7 @@ class OpenAIBackend:
         messages: Sequence[Message],
         *,
         tools: list[dict[str, Any]],
-        max_tokens: int = 512,
+        max_tokens: int | None = None,
         temperature: float = 0.0,
         tool_choice: str | dict[str, Any] = "auto",
     ) -> Generation:
@@ -199,6 +205,7 @@ class OpenAIBackend:
         ``InvalidLLMOutput`` after ``max_attempts``. A reply without tool calls is returned as
         is (the model chose to answer in text).
         """
+        max_tokens = self.max_tokens if max_tokens is None else max_tokens
         check_sampling(max_tokens, temperature)
         body = {
             "messages": check_messages(messages),

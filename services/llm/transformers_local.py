@@ -88,7 +88,10 @@ class TransformersBackend:
         concurrency: int = 1,
         device: str = "cpu",
         schema_hint: bool = True,
+        max_tokens: int = 512,
     ) -> None:
+        check_sampling(max_tokens, 0.0)
+        self.max_tokens = max_tokens  # max_new_tokens of a call that names none
         self.schema_hint = schema_hint  # see OpenAIBackend: tiny models do better without it
         self.model_dir, self.gguf_file = resolve_model(model, gguf_file)
         self.model = str(self.model_dir / self.gguf_file) if self.gguf_file else str(self.model_dir)
@@ -110,6 +113,7 @@ class TransformersBackend:
             max_attempts=s.llm_max_attempts,
             concurrency=s.llm_concurrency,
             device=s.embedding_device,
+            max_tokens=s.llm_max_tokens,
         )
 
     def load(self) -> None:
@@ -167,9 +171,10 @@ class TransformersBackend:
         self,
         messages: str | Sequence[Message],
         *,
-        max_tokens: int = 512,
+        max_tokens: int | None = None,
         temperature: float = 0.0,
     ) -> str:
+        max_tokens = self.max_tokens if max_tokens is None else max_tokens
         check_sampling(max_tokens, temperature)
         return self._generate(check_messages(messages), max_tokens, float(temperature)).text
 
@@ -179,15 +184,16 @@ class TransformersBackend:
         schema: dict[str, Any],
         *,
         name: str = "reply",
-        max_tokens: int = 512,
+        max_tokens: int | None = None,
         temperature: float = 0.0,
     ) -> dict[str, Any]:
+        """JSON matching ``schema``; ``max_tokens`` None means the backend's ``max_tokens``."""
         return complete_json_with(
             self._generate,
             messages,
             schema,
             name=name,
-            max_tokens=max_tokens,
+            max_tokens=self.max_tokens if max_tokens is None else max_tokens,
             temperature=temperature,
             schema_hint=self.schema_hint,
             max_attempts=self.max_attempts,

@@ -88,12 +88,16 @@ class MemoryRetriever:
         )
 
     def search_time_windows(
-        self, windows: Sequence[tuple[str, float, float]], *, limit: int
+        self,
+        windows: Sequence[tuple[str, float, float]],
+        *,
+        limit: int,
+        near: Sequence[tuple[float, float, float]] | None = None,
     ) -> list[MemoryHit]:
-        """Frames in any of the ``(uav_id, t0, t1)`` windows, in one query."""
+        """Frames in any of the ``(uav_id, t0, t1)`` windows (optionally near ``(x, y, r)``)."""
         self.calls += 1
         return self.store.search_time_windows(
-            self.collection, windows, limit=limit, filters=self._filters(None)
+            self.collection, windows, limit=limit, filters=self._filters(None), near=near
         )
 
     def search_position(

@@ -2,7 +2,8 @@
 
 Milvus Lite locks its data directory to one process, so the embedded stack runs
 ``milvus-lite server`` once and every process (API, workers, CLI) connects to it by URI, exactly as
-it would to a Milvus standalone deployment.
+it would to a Milvus standalone deployment. By default it runs through
+``services.memory.lite_server``, the same server with a vectorised search executor.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+_REPO = Path(__file__).resolve().parents[2]  # so ``-m services.memory.lite_server`` resolves
 
 
 def free_port() -> int:
@@ -40,6 +43,7 @@ class MilvusLiteServer:
     port: int
     host: str = "127.0.0.1"
     process: subprocess.Popen[bytes] | None = None
+    fast_search: bool = True  # settings.milvus_lite_fast_search; see services.memory.lite_search
 
     @property
     def uri(self) -> str:
@@ -48,12 +52,17 @@ class MilvusLiteServer:
     def start(self, *, timeout_s: float = 60.0, log_path: Path | None = None) -> MilvusLiteServer:
         """Spawn the server and wait until it accepts connections."""
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        exe = shutil.which("milvus-lite") or str(Path(sys.executable).with_name("milvus-lite"))
+        if self.fast_search:
+            cmd = [sys.executable, "-m", "services.memory.lite_server"]
+        else:
+            cmd = [
+                shutil.which("milvus-lite") or str(Path(sys.executable).with_name("milvus-lite"))
+            ]
         log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
-        cmd = [exe, "server", "--data-dir", str(self.data_dir), "--host", self.host]
+        cmd += ["server", "--data-dir", str(self.data_dir), "--host", self.host]
         cmd += ["--port", str(self.port)]
         self.process = subprocess.Popen(  # noqa: S603
-            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, cwd=_REPO
         )
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

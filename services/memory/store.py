@@ -98,8 +98,11 @@ class MemoryStore:
 
     def _index_params(self) -> Any:
         params = self.client.prepare_index_params()
-        # FLAT is exact; Milvus Lite ignores HNSW/IVF build parameters anyway.
-        params.add_index("embedding", index_type="FLAT", metric_type="COSINE")
+        # FLAT is exact; Milvus Lite ignores HNSW/IVF build parameters anyway. Inner product
+        # over unit vectors (both sides normalised in `_unit`) is cosine similarity without
+        # the per-search normalisation of the whole matrix Milvus Lite's COSINE does
+        # (measured: 2-3x per search over 100k rows). Collections made with COSINE keep it.
+        params.add_index("embedding", index_type="FLAT", metric_type="IP")
         params.add_index("position", index_type="FLAT", metric_type="L2")
         return params
 
@@ -200,7 +203,7 @@ class MemoryStore:
                 f"{where}.caption is longer than {MAX_CAPTION_BYTES} UTF-8 bytes",
                 details={"field": "caption"},
             )
-        vec = self._vector(rec.embedding, self.dim, f"{where}.embedding")
+        vec = _unit(self._vector(rec.embedding, self.dim, f"{where}.embedding"))
         row: dict[str, Any] = {
             "id": int(rec.id),
             "uav_id": uav_id,
@@ -350,9 +353,13 @@ class MemoryStore:
         k: int,
         filters: MemoryFilter | None = None,
     ) -> list[MemoryHit]:
-        """Top-``k`` by cosine similarity of caption embeddings (score = similarity)."""
+        """Top-``k`` by cosine similarity of caption embeddings (score = similarity).
+
+        Stored and query embeddings are unit vectors, so the index's inner product is the
+        cosine similarity.
+        """
         k = _check_k(k, "k")
-        vec = self._vector(query_vec, self.dim, "query_vec")
+        vec = _unit(self._vector(query_vec, self.dim, "query_vec"))
         rows = self._search(collection, "embedding", vec, k, filters)
         return [_hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
 
@@ -371,7 +378,9 @@ class MemoryStore:
         an agent that knows its rephrasings up front asks them together.
         """
         k = _check_k(k, "k")
-        vecs = [self._vector(v, self.dim, f"query_vecs[{i}]") for i, v in enumerate(query_vecs)]
+        vecs = [
+            _unit(self._vector(v, self.dim, f"query_vecs[{i}]")) for i, v in enumerate(query_vecs)
+        ]
         if not vecs:
             return []
         res = self._search_many(collection, "embedding", vecs, k, filters)
@@ -457,17 +466,35 @@ class MemoryStore:
         *,
         limit: int = MAX_K,
         filters: MemoryFilter | None = None,
+        near: Sequence[tuple[float, float, float]] | None = None,
     ) -> list[MemoryHit]:
         """Frames of ``(uav_id, t0, t1)`` windows (any of them), in one query, time-ordered.
 
         The QA agent checks several sightings' neighbourhoods at once; one query with an OR of
         windows costs one pass over the collection instead of one per window. Score is 1.
+        ``near``, one ``(x, y, r)`` per window, also keeps only frames taken within the square
+        of half-side ``r`` metres around ``(x, y)``: the agent asks for the frames that saw the
+        same ground, and a fast filter on the pose fields returns (and ships) only those.
         """
         limit = _check_k(limit, "limit")
+        if near is not None and len(near) != len(windows):
+            raise InvalidInput(
+                f"near has {len(near)} entries for {len(windows)} windows",
+                details={"field": "near"},
+            )
         parts = []
-        for uav, t0, t1 in windows:
+        for i, (uav, t0, t1) in enumerate(windows):
             w = MemoryFilter(uav_ids=[uav], time_window=(t0, t1))
-            parts.append(f"({w.to_expr()})")
+            expr = w.to_expr()
+            if near is not None:
+                x, y, r = (_finite(v, f"near[{i}]") for v in near[i])
+                if r < 0:
+                    raise InvalidInput(f"near[{i}] radius must be >= 0", details={"field": "near"})
+                expr += (
+                    f" and x >= {x - r:.6f} and x <= {x + r:.6f}"
+                    f" and y >= {y - r:.6f} and y <= {y + r:.6f}"
+                )
+            parts.append(f"({expr})")
         if not parts:
             return []
         expr = " or ".join(parts)
@@ -593,6 +620,13 @@ def _is_connection_error(code: Any, msg: str) -> bool:
         or "connection" in low
         or "deadline" in low
     )
+
+
+def _unit(vec: list[float]) -> list[float]:
+    """``vec`` scaled to length 1 (a zero vector stays zero: similarity 0 to everything)."""
+    arr = np.asarray(vec, dtype=np.float64)
+    norm = float(np.linalg.norm(arr))
+    return vec if norm == 0.0 else (arr / norm).astype(np.float32).tolist()
 
 
 def _uri(client: MilvusClient) -> str:

@@ -8,6 +8,7 @@ demo, the tests and the benchmarks drive the very same HTTP path with simulated 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -35,6 +36,54 @@ def stable_seed(*parts: object) -> int:
     return int.from_bytes(digest[:4], "little")
 
 
+FLEET_SAMPLINGS = ("random", "keyframe_pair")
+
+
+def choose_pilots(
+    frames: Sequence[Any],
+    *,
+    uav_id: str,
+    round_id: int,
+    count: int | None = None,
+    ratio: float | None = None,
+    sampling: str = "random",
+) -> list[Any]:
+    """The pilot frames a UAV picks on board from its own flight (§III-A, step 1).
+
+    ``count`` frames, or ``ratio`` ρ of the flight (``services.gae.pilots.pilot_count``).
+    ``random``: a uniform draw seeded by (round, UAV). ``keyframe_pair``: every distinct thing
+    its captions name, in a key frame sent with a neighbouring frame so the examiner can verify
+    it, then an even spread (``services.gae.pilots.sample_keyframe_pairs``). Both need only the
+    captions and poses the UAV already has, no embedding model. Returned in flight order.
+    """
+    from services.gae.pilots import CandidateFrame, pilot_count, sample_keyframe_pairs
+
+    n = pilot_count(len(frames), ratio=ratio, count=count)
+    seed = stable_seed("pilots", round_id, uav_id)
+    if sampling == "random":
+        rng = np.random.default_rng(seed)
+        pick = np.sort(rng.choice(len(frames), size=n, replace=False)) if n else []
+        return [frames[int(i)] for i in pick]
+    if sampling == "keyframe_pair":
+        rows = [
+            CandidateFrame(
+                frame_id=i,
+                uav_id=uav_id,
+                index=int(f.index),
+                time=float(f.time),
+                pose=tuple(float(v) for v in f.pose),  # type: ignore[arg-type]
+                caption=f.caption or "",
+            )
+            for i, f in enumerate(frames)
+        ]
+        picked = sample_keyframe_pairs(rows, count=n, seed=seed) if n else []
+        return [frames[p.frame_id] for p in picked]
+    raise InvalidInput(
+        f"pilot sampling must be one of {FLEET_SAMPLINGS}, got {sampling!r}",
+        details={"field": "sampling"},
+    )
+
+
 @dataclass
 class ScenarioFleet:
     """Simulated UAVs of one scenario directory."""
@@ -42,6 +91,7 @@ class ScenarioFleet:
     root: Path
     frame_limit: int | None = None  # keep only the first N frames per UAV (small demos/tests)
     uav_limit: int | None = None
+    pilot_sampling: str | None = None  # None: the gae_pilot_sampling setting
     _frames: dict[str, list[Any]] = field(default_factory=dict, repr=False)
 
     @cached_property
@@ -86,14 +136,21 @@ class ScenarioFleet:
             * (len(frames) / max(u.frame_count, 1) if self.frame_limit else 1.0),
         }
 
-    def pilots(self, uav_id: str, *, count: int, round_id: int) -> list[Any]:
-        """Pilot frames the UAV sends (random, seeded by round and UAV, so a resume resends
-        exactly the same ones)."""
-        frames = self.frames(uav_id)
-        n = min(count, len(frames))
-        rng = np.random.default_rng(stable_seed("pilots", round_id, uav_id))
-        pick = np.sort(rng.choice(len(frames), size=n, replace=False)) if n else []
-        return [frames[i] for i in pick]
+    def pilots(
+        self, uav_id: str, *, count: int, round_id: int, sampling: str | None = None
+    ) -> list[Any]:
+        """Pilot frames the UAV sends (:func:`choose_pilots`; seeded by round and UAV, so a
+        resume resends exactly the same ones). ``sampling`` defaults to the fleet's
+        ``pilot_sampling``, else the ``gae_pilot_sampling`` setting."""
+        if sampling is None:
+            sampling = self.pilot_sampling
+        if sampling is None:
+            from services.config import get_settings
+
+            sampling = get_settings().gae_pilot_sampling
+        return choose_pilots(
+            self.frames(uav_id), uav_id=uav_id, round_id=round_id, count=count, sampling=sampling
+        )
 
     def channel(self, uav_ids: list[str], *, receiver: str, at_s: float | None = None) -> dict:
         """The channel payload of ``/allocate`` (complex vectors) for these UAVs.

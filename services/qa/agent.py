@@ -20,6 +20,7 @@ from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
+from services.config import get_settings
 from services.errors import AppError, BackendUnavailable
 from services.memory.schemas import MemoryFilter
 from services.qa.lexicon import Lexicon, default_lexicon
@@ -28,9 +29,18 @@ from services.qa.reader import Evidence, ReaderAnswer, mentioning, read
 
 Backend = Literal["extractive", "openai", "transformers"]
 POSITION_ROUND_RADIUS_M = 60.0
-CORROBORATION_WINDOW_S = 2.0
+CORROBORATION_WINDOW_S = 2.0  # the same pass of the same UAV (a later pass may see a change)
+# Half the narrowest nadir footprint we expect, per metre of height: a 30° horizontal FOV at
+# 16:9 covers ±0.15·h along track. A frame whose camera centre lies this close to the
+# sighting's looked at (almost) the same ground, so it should show the object too; a frame
+# farther away may not, and cannot contradict the sighting.
+FOOTPRINT_REACH_PER_M = 0.15
+MIN_REACH_M = 1.0  # a UAV on the ground (z ≈ 0) still "covers" the spot it stands on
+MIN_REFUTERS = 2  # frames of the same ground that must all miss the object to reject it
 MAX_CORROBORATION_CALLS = 3
-NEIGHBOUR_K = 32  # a window rarely holds more: one count + one query, no scan
+NEIGHBOUR_K = 32  # per window, on the one-query-per-sighting path
+NEIGHBOUR_LIMIT = 200  # rows per window on the batched path: ±2 s at up to 50 frames/s
+MAX_QUERY_ROWS = 16384  # Milvus' cap on a query's limit
 MAX_EVIDENCE = 50
 
 
@@ -162,7 +172,7 @@ def answer_question(
     max_attempts: int = 2,
     lexicon: Lexicon | None = None,
     corroborate: bool = True,
-    llm_max_tokens: int = 256,
+    llm_max_tokens: int | None = None,
 ) -> AgentResult:
     """Answer one question from the memory behind ``retriever``.
 
@@ -170,7 +180,8 @@ def answer_question(
     version), so the agent can only see what the caller allows. ``llm`` is required for the
     ``openai`` and ``transformers`` backends. Raises ``BackendUnavailable`` when Milvus or the
     model server cannot be reached; an unparsable question or an empty memory gives an
-    ``unknown`` answer, not an error.
+    ``unknown`` answer, not an error. ``llm_max_tokens`` is the reply budget of each model
+    call (a tool step, the final answer); None means the ``qa_llm_max_tokens`` setting.
     """
     start = time.perf_counter()
     deadline = time.monotonic() + timeout_s
@@ -184,6 +195,8 @@ def answer_question(
                 f"backend {backend!r} needs a language model and none is configured",
                 details={"backend": backend},
             )
+        if llm_max_tokens is None:
+            llm_max_tokens = get_settings().qa_llm_max_tokens
         result = _llm_agent(
             retriever, parsed, llm, top_k, max_rounds, deadline, max_attempts, llm_max_tokens
         )
@@ -338,6 +351,34 @@ def _prefetch(
     return dict(zip(planned, results, strict=True))
 
 
+def corroboration_reach_m(ev: Evidence) -> float:
+    """How close (x–y, metres) another frame's camera must be to re-see ``ev``'s ground.
+
+    Scales with the height (pose z, taken as height above the ground as in
+    :mod:`services.qa.projection`): the footprint grows with it. The memory does not hold the
+    camera profile, so the narrowest view we expect is assumed: with a wider camera fewer frames
+    are asked than could be, so the guess errs towards keeping a sighting, not rejecting it.
+    """
+    return max(MIN_REACH_M, FOOTPRINT_REACH_PER_M * max(float(ev.pose[2]), 0.0))
+
+
+def _ground_distance_m(a: Evidence, b: Evidence) -> float:
+    return math.hypot(a.pose[0] - b.pose[0], a.pose[1] - b.pose[1])
+
+
+def same_ground(ev: Evidence, frames: Sequence[Evidence]) -> list[Evidence]:
+    """The frames of ``ev``'s UAV, within the pass window, whose camera saw ``ev``'s ground."""
+    reach = corroboration_reach_m(ev)
+    return [
+        o
+        for o in frames
+        if o.uav_id == ev.uav_id
+        and o.memory_id != ev.memory_id
+        and abs(o.time - ev.time) <= CORROBORATION_WINDOW_S
+        and _ground_distance_m(o, ev) <= reach
+    ]
+
+
 def _corroborate(
     retriever: Retriever,
     parsed: ParsedQuestion,
@@ -346,14 +387,20 @@ def _corroborate(
     deadline: float,
     lex: Lexicon,
 ) -> set[int]:
-    """Ids of sightings that the same UAV's neighbouring frames contradict.
+    """Ids of sightings that the same UAV's frames of the same ground contradict.
 
-    A real object stays in a camera's view for several consecutive frames; a caption error
-    (hallucination, wrong colour) is a lone frame. A sighting counts when another frame of the
-    same UAV within ``CORROBORATION_WINDOW_S`` also mentions the target, or when that UAV has
-    no frame that close (sparse captures cannot contradict it). At most
-    ``MAX_CORROBORATION_CALLS`` sightings are checked, all in one time query (the ReMEmbR time
-    tool) when the retriever offers ``search_time_windows``, else one query each.
+    A real object stays in view while the camera looks at its ground; a caption error
+    (hallucination, wrong colour) is a lone frame. Which frames looked at the same ground
+    depends on how far the UAV moved, not on a fixed time: a slow or hovering UAV re-sees a
+    spot for many frames, a fast one flying over at a low frame rate sees it once. So the
+    neighbours that can contradict a sighting are the same UAV's frames within
+    ``CORROBORATION_WINDOW_S`` (the same pass) whose camera centre lies within
+    :func:`corroboration_reach_m` of the sighting's. It is rejected only when at least
+    ``MIN_REFUTERS`` such frames exist and none mentions the target; with fewer (a fast UAV, a
+    sparse capture) nothing contradicts it and it counts.
+
+    At most ``MAX_CORROBORATION_CALLS`` sightings are checked, all in one time query (the
+    ReMEmbR time tool) when the retriever offers ``search_time_windows``, else one query each.
     """
     found, _ = mentioning(parsed, pool.all(), lexicon=lex)
     if not found:
@@ -361,39 +408,35 @@ def _corroborate(
     by_uav: dict[str, list[Evidence]] = {}
     for ev in found:
         by_uav.setdefault(ev.uav_id, []).append(ev)
-    w = CORROBORATION_WINDOW_S
     todo: list[Evidence] = []  # sightings no other pool sighting vouches for, most-seen UAV first
     for _, sightings in sorted(by_uav.items(), key=lambda kv: -len(kv[1])):
         for ev in sightings:
-            if any(o.memory_id != ev.memory_id and abs(o.time - ev.time) <= w for o in sightings):
-                continue  # two nearby sightings in the pool corroborate each other
+            if same_ground(ev, sightings):
+                continue  # another sighting of the same ground in the pool vouches for it
             todo.append(ev)
     todo = todo[:MAX_CORROBORATION_CALLS]  # the rest stay unchecked: kept
     if not todo or time.monotonic() > deadline:
         return set()
+    w = CORROBORATION_WINDOW_S
     windows = [(ev.uav_id, ev.time - w, ev.time + w) for ev in todo]
+    # only the frames that can have seen the same ground (same_ground re-checks the circle)
+    near = [(ev.pose[0], ev.pose[1], corroboration_reach_m(ev)) for ev in todo]
+    truncated = False
     if hasattr(retriever, "search_time_windows"):  # one query for every window
+        limit = min(NEIGHBOUR_LIMIT * len(windows), MAX_QUERY_ROWS)
         hits = _timed_tool(
             trace,
             0,
             "search_time",
-            {"windows": [list(x) for x in windows], "k": NEIGHBOUR_K * len(windows)},
+            {"windows": [list(x) for x in windows], "near": [list(x) for x in near], "k": limit},
             lambda: retriever.search_time_windows(  # type: ignore[attr-defined]
-                windows, limit=NEIGHBOUR_K * len(windows)
+                windows, limit=limit, near=near
             ),
         )
         trace[-1]["step"] = "corroborate"
+        truncated = len(hits) >= limit
         near = [evidence_from_hit(h) for h in hits]
-        around = {
-            ev.memory_id: [
-                o
-                for o in near
-                if o.uav_id == ev.uav_id
-                and abs(o.time - ev.time) <= w
-                and o.memory_id != ev.memory_id
-            ]
-            for ev in todo
-        }
+        around = {ev.memory_id: same_ground(ev, near) for ev in todo}
     else:
         around = {}
         for ev in todo:
@@ -410,17 +453,25 @@ def _corroborate(
                 ),
             )
             trace[-1]["step"] = "corroborate"
-            around[ev.memory_id] = [
-                evidence_from_hit(h) for h in hits if int(getattr(h, "id", -1)) != ev.memory_id
-            ]
+            around[ev.memory_id] = same_ground(ev, [evidence_from_hit(h) for h in hits])
     rejected: set[int] = set()
+    checked: list[dict[str, Any]] = []
     for ev in todo:
         neighbours = around.get(ev.memory_id, [])
-        if not neighbours:
-            continue  # sparse capture (or unchecked): nothing contradicts it
-        confirmed, _ = mentioning(parsed, neighbours, lexicon=lex)
-        if not confirmed:
+        confirmed, _ = mentioning(parsed, neighbours, lexicon=lex) if neighbours else ([], None)
+        verdict = "confirmed" if confirmed else "uncontradicted"
+        if not confirmed and len(neighbours) >= MIN_REFUTERS:
             rejected.add(ev.memory_id)
+            verdict = "refuted"
+        checked.append(
+            {
+                "id": ev.memory_id,
+                "reach_m": round(corroboration_reach_m(ev), 2),
+                "same_ground": len(neighbours),
+                "verdict": verdict,
+            }
+        )
+    trace.append({"step": "corroboration", "checked": checked, "truncated": truncated})
     if rejected:
         trace.append({"step": "uncorroborated", "ignored": sorted(rejected)})
     return rejected

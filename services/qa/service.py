@@ -59,8 +59,14 @@ class _EmptyTolerantRetriever:
         out = self._safe(self.inner.search_text_many, queries, k=k)
         return out or [[] for _ in queries]
 
-    def search_time_windows(self, windows: list[tuple[str, float, float]], *, limit: int) -> list:
-        return self._safe(self.inner.search_time_windows, windows, limit=limit)
+    def search_time_windows(
+        self,
+        windows: list[tuple[str, float, float]],
+        *,
+        limit: int,
+        near: list[tuple[float, float, float]] | None = None,
+    ) -> list:
+        return self._safe(self.inner.search_time_windows, windows, limit=limit, near=near)
 
     def search_position(self, xyz: Any, *, k: int, radius_m: float | None = None) -> list[Any]:
         return self._safe(self.inner.search_position, xyz, k=k, radius_m=radius_m)
@@ -141,6 +147,7 @@ def ask(
         max_rounds=request.max_rounds or settings.qa_max_rounds,
         timeout_s=settings.qa_timeout_s,
         max_attempts=2,  # our own checks; the backend retries its schema itself
+        llm_max_tokens=settings.qa_llm_max_tokens,
     )
     read = to_read(result, str(uuid.uuid4()), request.question, frame_name, transform)
     session.add(

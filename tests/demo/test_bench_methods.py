@@ -96,12 +96,14 @@ def test_two_timescale_survives_blocked_snapshots_and_keeps_each_methods_own_set
 ) -> None:
     sc = town05_trial.scenario
     assert sc.channels.is_dynamic and np.asarray(sc.channels.blocked_series).any()
+    details: list[dict] = []
     res = {
         r.name: r
         for r in two_timescale(
             town05_trial,
             methods=(("MemCen", "pso"), ("FairCen", "faircen"), ("SenCen", "sencen")),
             with_qa=False,
+            details=details,
         )
     }
     assert set(res) == {"MemCen", "FairCen", "SenCen"}
@@ -110,13 +112,29 @@ def test_two_timescale_survives_blocked_snapshots_and_keeps_each_methods_own_set
     for r in res.values():
         assert set(r.selected) <= set(town05_trial.ids)
         assert r.sum_qom == pytest.approx(sum(town05_trial.qoms[u] for u in r.selected))
-    # MemCen keeps what its statistical decision selected, or fewer (never a foreign UAV)
+    # each method keeps what its own statistical decision delivered, or fewer (never a foreign
+    # UAV); FairCen's set is what its equal-rate decision delivers
     from services.allocation.service import allocate
-    from services.benchmark.e2e import allocation_request, mean_path_gain, statistical_gains
+    from services.benchmark.e2e import (
+        allocation_request,
+        rate_equivalent_path_gain,
+        statistical_gains,
+    )
 
+    by_name = {d["method"]: d for d in details}
+    for name, r in res.items():
+        assert set(r.selected) <= set(by_name[name]["slow_set"])
     series = np.asarray(sc.channels.h_series)
-    stats = statistical_gains(mean_path_gain(series), series.shape[-1])
-    dec = allocate(allocation_request(town05_trial, solver="pso", gains=stats))
-    assert set(res["MemCen"].selected) <= set(dec.selected)
-    fair = allocate(allocation_request(town05_trial, solver="faircen", gains=stats))
+    stats = statistical_gains(
+        rate_equivalent_path_gain(
+            series, power_w=0.03, noise_power_w=town05_trial.comm.noise_power_w
+        ),
+        series.shape[-1],
+    )
+    tp = by_name["FairCen"]["pilot_time_s"]
+    fair = allocate(
+        allocation_request(
+            town05_trial, solver="faircen", gains=stats, deadline_s=tp + 200.0, pilot_time_s=tp
+        )
+    )
     assert set(res["FairCen"].selected) <= set(fair.delivered)

@@ -75,3 +75,23 @@ def test_serve_prose_reply_is_an_invalid_run(transformers_serve) -> None:
     assert last.strip()
     with pytest.raises(JSONRepairError):  # it really was not JSON
         extract_json_object(last)
+
+
+def test_local_backend_default_budget_bounds_generation(smollm2_backend, monkeypatch) -> None:
+    """A call that names no ``max_tokens`` generates at most the backend's (llm_max_tokens)."""
+    from services.config import Settings
+    from services.llm.transformers_local import TransformersBackend
+
+    assert TransformersBackend.from_settings(Settings(llm_max_tokens=3)).max_tokens == 3
+    monkeypatch.setattr(smollm2_backend, "max_tokens", 3)
+    before = smollm2_backend.stats.snapshot()
+    smollm2_backend.complete_text([{"role": "user", "content": "Count from one to fifty."}])
+    d = smollm2_backend.stats.diff(smollm2_backend.stats.snapshot(), before)
+    assert d["calls"] == 1 and 0 < d["completion_tokens"] <= 3
+
+
+def test_serve_honours_the_backend_budget(transformers_serve) -> None:
+    """Over real HTTP the server stops at the budget it was sent (its own usage count)."""
+    llm = OpenAIBackend(transformers_serve, model="auto", timeout_s=600, max_tokens=3)
+    llm.complete_text([{"role": "user", "content": "Count from one to fifty."}])
+    assert llm.stats.calls == 1 and 0 < llm.stats.completion_tokens <= 3

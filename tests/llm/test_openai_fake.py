@@ -207,3 +207,27 @@ def test_schema_hint_can_be_turned_off() -> None:
         llm.complete_json(ASK, SCHEMA)
         assert state.requests[0]["messages"] == ASK
         assert state.requests[0]["response_format"]["json_schema"]["schema"] == SCHEMA
+
+
+def test_max_tokens_setting_reaches_the_request_body() -> None:
+    """``llm_max_tokens`` is the budget of calls that name none; an explicit one wins."""
+    from services.config import Settings
+    from services.llm.factory import get_llm
+
+    with fake_openai() as (url, state):
+        llm = get_llm(Settings(llm_backend="openai", llm_base_url=url, llm_model="m",
+                               llm_max_tokens=99))  # fmt: skip
+        assert isinstance(llm, OpenAIBackend) and llm.max_tokens == 99
+        replies = ['{"answer": "no"}', "fine", "no tools", '{"answer": "yes"}']
+        state.script = [Scripted(content=c) for c in replies]
+        assert llm.complete_json(ASK, SCHEMA) == {"answer": "no"}  # as the GAE examiner calls
+        assert llm.complete_text(ASK) == "fine"
+        llm.complete_tools(ASK, tools=[])
+        llm.complete_json(ASK, SCHEMA, max_tokens=7)
+        assert [r["max_tokens"] for r in state.requests] == [99, 99, 99, 7]
+        # another budget is another backend, not the cached one
+        other = get_llm(Settings(llm_backend="openai", llm_base_url=url, llm_model="m",
+                                 llm_max_tokens=5))  # fmt: skip
+        assert other is not llm and other.max_tokens == 5
+    with pytest.raises(InvalidInput):
+        OpenAIBackend("http://127.0.0.1:1/v1", model="m", max_tokens=0)

@@ -26,8 +26,52 @@ def test_ensure_collections_creates_both_with_contract_fields(store) -> None:
         f: store.client.describe_index(store.name("global"), f)["metric_type"]
         for f in ("embedding", "position")
     }
-    assert metrics == {"embedding": "COSINE", "position": "L2"}
+    assert metrics == {"embedding": "IP", "position": "L2"}
     store.ensure_collections()  # idempotent
+
+
+def test_text_scores_are_cosine_similarities_for_any_vector_length(store, embedder) -> None:
+    """Embeddings are stored and queried as unit vectors, so the IP index scores cosines."""
+    recs = make_records(embedder)
+    raw = np.asarray(recs[0].embedding, dtype=np.float32)
+    recs[0].embedding = raw * 7.5  # a backend that does not normalise
+    store.upsert("global", recs)
+    hits = store.search_text("global", raw * 0.01, k=3)
+    assert hits[0].id == recs[0].id
+    assert hits[0].score == pytest.approx(1.0, abs=1e-5)
+    unit = raw / np.linalg.norm(raw)
+    other = np.asarray(recs[1].embedding, dtype=np.float32)
+    cos = float(unit @ (other / np.linalg.norm(other)))
+    by_id = {h.id: h.score for h in store.search_text("global", raw, k=len(recs))}
+    assert by_id[recs[1].id] == pytest.approx(cos, abs=1e-5)
+    stored = store.get("global", [recs[0].id])[0].embedding
+    assert float(np.linalg.norm(stored)) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_collections_made_with_a_cosine_index_keep_working(store, embedder) -> None:
+    """A memory created before the IP index (COSINE) is searched with its own metric."""
+    from services.memory.store import MemoryStore
+
+    old = MemoryStore(store.client, dim=store.dim, prefix=store.prefix + "_old")
+
+    def cosine_params():
+        params = old.client.prepare_index_params()
+        params.add_index("embedding", index_type="FLAT", metric_type="COSINE")
+        params.add_index("position", index_type="FLAT", metric_type="L2")
+        return params
+
+    old._index_params = cosine_params
+    old.ensure_collections()
+    try:
+        assert old.client.describe_index(old.name("global"), "embedding")["metric_type"] == "COSINE"
+        recs = make_records(embedder)
+        old.upsert("global", recs)
+        again = MemoryStore(store.client, dim=store.dim, prefix=store.prefix + "_old")
+        again.ensure_collections()  # a new process: does not recreate or change the index
+        hits = again.search_text("global", recs[2].embedding, k=2)
+        assert hits[0].id == recs[2].id and hits[0].score == pytest.approx(1.0, abs=1e-5)
+    finally:
+        old.drop_collections()
 
 
 def test_ensure_collections_refuses_other_dim(store) -> None:
@@ -235,3 +279,28 @@ def test_hostile_uav_ids_are_quoted(store, embedder) -> None:
         rows = store.query("global", MemoryFilter(uav_ids=[rec.uav_id]), limit=10)
         assert [r.id for r in rows] == [rec.id], rec.uav_id
     assert store.count("global", MemoryFilter(uav_ids=[])) == 0
+
+
+def test_search_time_windows_or_of_windows_and_near_boxes(store, embedder) -> None:
+    """One query for several (uav, t0, t1) windows; ``near`` keeps frames around (x, y)."""
+    recs = make_records(embedder)  # x = 100 * i, time = 10 * i
+    store.upsert("global", recs)
+    by_id = {r.id: r for r in recs}
+    windows = [("uav-01", 0.0, 15.0), ("uav-02", 20.0, 45.0)]
+    hits = store.search_time_windows("global", windows)
+    want = [
+        r.id
+        for r in recs
+        if (r.uav_id == "uav-01" and 0 <= r.time <= 15)
+        or (r.uav_id == "uav-02" and 20 <= r.time <= 45)
+    ]
+    assert sorted(h.id for h in hits) == sorted(want) and len(want) >= 3
+    assert [h.time for h in hits] == sorted(h.time for h in hits)
+    first = by_id[want[0]]
+    near = [(first.x, first.y, 1.0), (-1e6, 0.0, 5.0)]  # the second window's box holds nothing
+    boxed = store.search_time_windows("global", windows, near=near)
+    assert [h.id for h in boxed] == [first.id]
+    with pytest.raises(InvalidInput, match="near"):
+        store.search_time_windows("global", windows, near=near[:1])
+    with pytest.raises(InvalidInput):
+        store.search_time_windows("global", windows, near=[(0.0, 0.0, -1.0), (0.0, 0.0, 1.0)])

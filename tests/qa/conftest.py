@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -50,6 +51,9 @@ SCENE = [
     ),
     ("uav-02", 2, 111.0, [5.0, 0.0, 50.0, 0, 0, 0.0], "A yellow taxi waiting at a traffic light."),
     ("uav-02", 2, 111.5, [6.0, 0.0, 50.0, 0, 0, 0.0], "A taxi turning at the traffic light."),
+    # uav-02 still over the fire truck's ground: a second frame that shows no police car (and,
+    # as a real captioner sometimes does, leaves the truck out)
+    ("uav-02", 0, 31.5, [102.5, 199.5, 42.0, 0, 0, 1.5], "A grey building beside an empty road."),
 ]
 
 
@@ -133,3 +137,20 @@ def make_settings(tmp_path: Path, uri: str, prefix: str, db_url: str, **kw: obje
         data_dir=tmp_path / "data", milvus_uri=uri, milvus_collection_prefix=prefix,
         database_url=db_url, **kw,
     )  # fmt: skip
+
+
+class RoundByRound:
+    """The same memory behind only the three per-call tools: no batched text search and no
+    batched window query, so the agent falls back to one call per round and per sighting."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+
+    def search_text(self, query, *, k):
+        return self.inner.search_text(query, k=k)
+
+    def search_position(self, xyz, *, k, radius_m=None):
+        return self.inner.search_position(xyz, k=k, radius_m=radius_m)
+
+    def search_time(self, t0, t1, *, k, filters=None):
+        return self.inner.search_time(t0, t1, k=k, filters=filters)

@@ -8,6 +8,7 @@ from services.memory.retriever import MemoryRetriever
 from services.memory.schemas import MemoryFilter
 from services.qa.agent import answer_question
 from services.qa.scoring import judge
+from tests.qa.conftest import RoundByRound
 
 
 def ret(memory, **filters) -> MemoryRetriever:
@@ -81,26 +82,13 @@ def test_lone_caption_errors_are_not_trusted(memory):
     assert res.yes_no is False
     assert any(s.get("step") == "uncorroborated" and 4 in s["ignored"] for s in res.trace)
     assert any(s.get("step") == "corroborate" for s in res.trace)  # used the time tool
+    (check,) = [s for s in res.trace if s.get("step") == "corroboration"]
+    # uav-02's frames at 30 s and 31.5 s looked at the same ground and show no police car
+    assert {"id": 4, "same_ground": 2, "verdict": "refuted"}.items() <= check["checked"][0].items()
     trusting = answer_question(ret(memory), "Is there a police car?", corroborate=False)
     assert trusting.yes_no is True and trusting.supporting_ids == [4]
     # sparse frames (no neighbour close in time) cannot be contradicted
     assert answer_question(ret(memory), "Is there a basketball court?").yes_no is True
-
-
-class RoundByRound:
-    """The same memory behind only the three per-call tools (no batched search)."""
-
-    def __init__(self, inner: MemoryRetriever) -> None:
-        self.inner = inner
-
-    def search_text(self, query, *, k):
-        return self.inner.search_text(query, k=k)
-
-    def search_position(self, xyz, *, k, radius_m=None):
-        return self.inner.search_position(xyz, k=k, radius_m=radius_m)
-
-    def search_time(self, t0, t1, *, k, filters=None):
-        return self.inner.search_time(t0, t1, k=k, filters=filters)
 
 
 @pytest.mark.parametrize(

@@ -75,13 +75,57 @@ def test_openai_backend_down_is_503(tmp_path, milvus_server, memory, sqlite_url)
 @pytest.mark.timeout(1200)
 def test_transformers_backend_local(memory, smollm2_backend):  # noqa: F811
     retriever = MemoryRetriever(memory.store, memory.embedder)
+    before = smollm2_backend.stats.snapshot()
     res = answer_question(
         retriever, "Which drone saw the statue?", backend="transformers", llm=smollm2_backend,
         max_rounds=1, timeout_s=900, llm_max_tokens=48, max_attempts=1,
     )  # fmt: skip
+    spent = smollm2_backend.stats.diff(smollm2_backend.stats.snapshot(), before)
+    # the agent's budget is each generation's max_new_tokens (the backend default is 512)
+    assert spent["calls"] >= 1 and spent["completion_tokens"] <= 48 * spent["calls"]
     body = {**res.as_dict(), "evidence": [e.as_dict() for e in res.evidence]}
     _check_wiring(body, set(memory.ids))
     assert res.backend == "transformers"
     invalid = [s for s in res.trace if "invalid" in s]
     # a 135M model either answers in schema (grounded) or its invalid replies are traced
     assert invalid or any(s.get("step") == "answer" for s in res.trace)
+
+
+def test_qa_llm_max_tokens_reaches_the_request_body(
+    tmp_path, milvus_server, memory, sqlite_url, monkeypatch
+):
+    """``LAQA_QA_LLM_MAX_TOKENS`` is the budget of every model call of ``/ask``, over HTTP.
+
+    The recording test server of ``tests/llm`` shows the bodies the backend really sent: the
+    tool step and the final answer both carry the QA budget, not the backend's default.
+    """
+    from services.config import get_settings
+    from tests.llm.fake_openai import Scripted, fake_openai
+
+    monkeypatch.setenv("LAQA_QA_LLM_MAX_TOKENS", "77")
+    get_settings.cache_clear()
+    try:
+        with fake_openai() as (llm_url, state):
+            state.script = [
+                Scripted(content='{"action": "search_text", "query": "fire truck"}'),
+                Scripted(content='{"type": "yes_no", "answer": "Yes.", "yes_no": true, '
+                         '"uav_ids": ["uav-01"], "evidence_ids": [1]}'),
+            ]  # fmt: skip
+            settings = make_settings(
+                tmp_path, milvus_server.uri, memory.prefix, sqlite_url,
+                llm_backend="openai", llm_base_url=llm_url, llm_model="m", llm_max_tokens=500,
+            )  # fmt: skip
+            assert settings.qa_llm_max_tokens == 77
+            with serve(qa_app(settings)) as url:
+                r = httpx.post(
+                    f"{url}/ask", json={"question": "Is there a fire truck?", "max_rounds": 1},
+                    timeout=120,
+                )  # fmt: skip
+            assert r.status_code == 200, r.text
+            body = r.json()
+            assert body["backend"] == "openai" and body["yes_no"] is True
+            assert [q["max_tokens"] for q in state.requests] == [77, 77]
+            assert state.requests[0]["response_format"]["json_schema"]["name"] == "memory_step"
+    finally:
+        monkeypatch.delenv("LAQA_QA_LLM_MAX_TOKENS")
+        get_settings.cache_clear()

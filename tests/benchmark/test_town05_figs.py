@@ -1,0 +1,251 @@
+"""The setups of Table V (two timescales), Fig. 8(a) (μ region) and Fig. 10 (MRC vs IRC).
+
+Real simulator output and the real allocation service; the exam is a fixed draw and QA is a
+stand-in that counts what the memory holds (no Milvus), so each test is about the setup.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.benchmark.e2e import (
+    Trial,
+    _rates_bps,
+    _spend_budget,
+    mean_path_gain,
+    mission_window_s,
+    mu_region,
+    rate_equivalent_path_gain,
+    receiver_sweep,
+    two_timescale,
+)
+from services.benchmark.tables import TOWN05_METHODS
+
+
+def _trial(preset: str, seed: int = 0) -> Trial:
+    from services.simulator.generate import generate_scenario
+
+    sc = generate_scenario(preset, seed=seed)
+    ids = [u.id for u in sc.uavs]
+    rng = np.random.default_rng(seed)
+    qom = {
+        u: float(v) for u, v in zip(ids, rng.choice([0.0, 0.1, 0.3, 0.6], len(ids)), strict=True)
+    }
+    ch = sc.channels
+    seen = {u: {o.id for o in sc.objects if u in o.seen_by} for u in ids}
+    n_obj = max(len(sc.objects), 1)
+
+    def ask(uav_ids):  # stand-in QA: share of objects the memory has seen
+        got = set().union(*(seen[u] for u in uav_ids)) if uav_ids else set()
+        return len(got) / n_obj, {}
+
+    return Trial(
+        preset=preset,
+        seed=seed,
+        scenario=sc,
+        ids=ids,
+        m0=ids[:3],
+        scores={u: 10 * q for u, q in qom.items()},
+        qoms=qom,
+        eta={u: 1.0 / len(ids) for u in ids},
+        payload_bits={
+            u: float(len(sc.frames_of(u)) * sc.uavs[i].payload_bits) for i, u in enumerate(ids)
+        },
+        pilot_bits={u: 10.0 * sc.uavs[i].payload_bits for i, u in enumerate(ids)},
+        coverage_m2={u.id: float(u.coverage_m2) for u in sc.uavs},
+        similarity={u: float(v) for u, v in zip(ids, rng.uniform(0.5, 1, len(ids)), strict=True)},
+        h=np.asarray(ch.h)[[ch.uav_ids.index(u) for u in ids]],
+        questions=[],
+        ask=ask,
+        close=lambda: None,
+    )
+
+
+@pytest.fixture(scope="module")
+def town05() -> Trial:
+    return _trial("town05")
+
+
+@pytest.fixture(scope="module")
+def town04() -> Trial:
+    return _trial("town04")
+
+
+# ---- Table V ---------------------------------------------------------------------------------
+
+
+def test_upload_window_is_the_200_s_flight_and_pilots_come_before_it(town05: Trial) -> None:
+    assert mission_window_s(town05) == pytest.approx(200.0)
+    details: list[dict] = []
+    two_timescale(town05, methods=(("MemCen", "pso"),), with_qa=False, details=details)
+    d = details[0]
+    assert d["window_s"] == pytest.approx(200.0) and d["pilot_time_s"] > 0
+    # the slow-timescale decision is on T − T_Pilot = the window: same λ as the fast timescale
+    from services.allocation.problem import pilot_time
+    from services.allocation.service import allocate
+    from services.benchmark.e2e import allocation_request, statistical_gains
+
+    c = town05.comm
+    series = np.asarray(town05.scenario.channels.h_series)
+    g = rate_equivalent_path_gain(
+        series, power_w=min(c.power_max_w, c.power_sum_w / 10), noise_power_w=c.noise_power_w
+    )
+    stats = statistical_gains(g, series.shape[-1])
+    tp = pilot_time(
+        stats,
+        np.array([town05.pilot_bits[u] for u in town05.ids]),
+        bandwidth_hz=c.bandwidth_hz,
+        noise_power_w=c.noise_power_w,
+        p_max_w=c.power_max_w,
+        p_sum_w=c.power_sum_w,
+    )
+    assert tp == pytest.approx(d["pilot_time_s"])
+    dec = allocate(
+        allocation_request(
+            town05, solver="pso", gains=stats, deadline_s=tp + 200.0, pilot_time_s=tp
+        )
+    )
+    assert sorted(d["slow_set"]) == sorted(set(dec.selected) & set(dec.delivered))
+
+
+def test_rate_statistic_is_below_the_mean_gain_exactly_on_blocked_links(town05: Trial) -> None:
+    series = np.asarray(town05.scenario.channels.h_series)
+    blocked = np.asarray(town05.scenario.channels.blocked_series)
+    mean = mean_path_gain(series)
+    rate = rate_equivalent_path_gain(series, power_w=0.03, noise_power_w=1e-13)
+    assert np.all(rate <= mean * (1 + 1e-9))  # Jensen
+    part = (blocked.mean(axis=0) > 0.1) & (blocked.mean(axis=0) < 0.9)
+    assert part.any()
+    # a link blocked part of the time: its mean gain overstates its mean rate by far
+    assert np.all(rate[part] < 0.7 * mean[part])
+    # a constant channel: both statistics agree
+    const = np.repeat(series[:1], 5, axis=0)
+    np.testing.assert_allclose(
+        rate_equivalent_path_gain(const, power_w=0.03, noise_power_w=1e-13),
+        mean_path_gain(const),
+        rtol=1e-9,
+    )
+
+
+def test_spend_budget_raises_every_sinr_and_respects_both_budgets() -> None:
+    rng = np.random.default_rng(1)
+    g = rng.uniform(1e-14, 1e-13, (5, 5))
+    np.fill_diagonal(g, rng.uniform(1e-11, 1e-10, 5))
+    p = np.array([0.01, 0.002, 0.0, 0.02, 0.005])
+    q = _spend_budget(p, 0.1, 0.3)
+    assert q.sum() <= 0.3 * (1 + 1e-12) and q.max() <= 0.1 * (1 + 1e-12)
+    assert q.max() == pytest.approx(0.1) or q.sum() == pytest.approx(0.3)
+    assert q[2] == 0.0  # a paused member stays silent
+    before, after = _rates_bps(g, p, 1e7, 1e-13), _rates_bps(g, q, 1e7, 1e-13)
+    on = p > 0
+    assert np.all(after[on] > before[on])
+    assert np.array_equal(_spend_budget(np.zeros(3), 0.1, 0.3), np.zeros(3))
+
+
+def test_incomplete_uploads_are_dropped(town05: Trial) -> None:
+    # a 20-s window cannot carry a 2.3-Gbit memory on these links: nothing completes
+    res = two_timescale(town05, methods=TOWN05_METHODS, with_qa=False, window_s=20.0)
+    assert all(not r.selected for r in res)
+    full = {r.name: r for r in two_timescale(town05, methods=TOWN05_METHODS, with_qa=False)}
+    assert full["MemCen"].selected  # the 200-s window carries some
+    # a link blocked for the whole flight never completes, whoever selects it
+    blocked = np.asarray(town05.scenario.channels.blocked_series).all(axis=0)
+    never = {town05.scenario.channels.uav_ids[i] for i in np.flatnonzero(blocked)}
+    assert never
+    for r in full.values():
+        assert not (set(r.selected) & never)
+
+
+def test_eager_powers_finish_at_least_what_just_in_time_powers_do(town05: Trial) -> None:
+    eager = two_timescale(town05, methods=TOWN05_METHODS, with_qa=False)
+    jit = two_timescale(town05, methods=TOWN05_METHODS, with_qa=False, policy="jit")
+    assert sum(len(r.selected) for r in eager) >= sum(len(r.selected) for r in jit)
+    for e, j in zip(eager, jit, strict=True):
+        assert e.sum_rate_bps >= j.sum_rate_bps * (1 - 1e-9)
+    with pytest.raises(ValueError):
+        two_timescale(town05, methods=TOWN05_METHODS, with_qa=False, policy="bogus")
+
+
+# ---- Fig. 8(a) / Fig. 10 --------------------------------------------------------------------
+
+
+def test_mu_boundary_covers_the_unit_interval_with_candidate_points(town04: Trial) -> None:
+    out = mu_region(town04, [0.0, 0.5, 1.0], fine_grid=201)
+    b = out["boundary"]
+    assert b[0]["mu_min"] == 0.0 and b[-1]["mu_max"] == 1.0
+    for x, y in zip(b, b[1:], strict=False):
+        assert y["mu_min"] > x["mu_max"] and x["selected"] != y["selected"]
+    cand = {tuple(p["selected"]) for p in out["candidates"]}
+    assert all(tuple(p["selected"]) in cand for p in b + out["points"])
+    # Ψ rises and the sum rate falls along the boundary as μ grows (a trade-off, not noise)
+    psi = [p["psi"] for p in b]
+    rate = [p["sum_rate_bps"] for p in b]
+    assert psi == sorted(psi) and rate == sorted(rate, reverse=True)
+    assert out["points"][0]["psi"] <= out["points"][-1]["psi"]
+
+
+def test_irc_beats_mrc_only_where_the_channel_is_interference_limited(town04: Trial) -> None:
+    r = receiver_sweep(town04, (25.0, 30.0, 400.0))
+    # 250–400 s: γ ≈ 0.3, both receivers carry all ten uploads
+    assert r["mrc"][400.0]["uavs"] == r["irc"][400.0]["uavs"] == 10
+    # 25–30 s: γ ≈ 50–100 > N/(K − 1), MRC's leakage binds and IRC delivers more
+    for t in (25.0, 30.0):
+        assert r["irc"][t]["data_gbit"] > r["mrc"][t]["data_gbit"]
+
+
+# ---- the tables' files ------------------------------------------------------------------------
+
+
+def test_town05_run_writes_its_own_files_and_reads_old_region_format(tmp_path: Path) -> None:
+    from services.benchmark.tables import Collected, Config, load, merge, write
+    from services.demo.evaluation import MethodResult
+
+    def mr(name: str, acc: float) -> MethodResult:
+        return MethodResult(name, "x", ["uav-04"], 1.0, 0.5, 1e8, True, qa_accuracy=acc)
+
+    c = Collected()
+    c.table5 = [[mr(n, 0.5 + 0.01 * i) for i, (n, _) in enumerate(TOWN05_METHODS)]]
+    c.table5_details = [
+        [{"slow_set": ["uav-04", "uav-05"], "complete": ["uav-04"], "pilot_time_s": 60.0}]
+        * len(TOWN05_METHODS)
+    ]
+    c.table5_diag = [
+        {
+            "seed": 0,
+            "m0": ["uav-01"],
+            "m0_accuracy": 0.3,
+            "uavs": {
+                f"uav-{i:02d}": {
+                    "platform": "multirotor",
+                    "region": "urban",
+                    "qom": 0.1 * i,
+                    "eta": 0.1,
+                    "marginal": 0.02 * i,
+                    "targets": [],
+                }
+                for i in range(1, 6)
+            },
+        }
+    ]
+    c.fw_in_memcen, c.ceiling5 = [1], [0.9]
+    cfg = Config(seeds=1, town05_seeds=1, tables=("V",))
+    out = write(tmp_path, c, cfg)
+    assert (tmp_path / "e2e_tables_town05.md").exists()
+    assert (tmp_path / "e2e_tables_town05.json").exists()
+    assert not (tmp_path / "e2e_tables.md").exists()
+    md = out["markdown"]
+    assert "T − T_Pilot = 200 s" in md and "uav-05" not in md  # ids shortened in the diagnosis
+    assert "✗05" in md and "ρ" in md
+    # an old results file (region = list of per-μ points) still loads and merges
+    raw = json.loads((tmp_path / "e2e_tables_town05.json").read_text())
+    raw["region"] = [[{"mu": 0.0, "qa_accuracy": 0.5, "sum_rate_bps": 1e7, "uavs": 2}]]
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(raw))
+    got, _ = load(old)
+    assert got.region[0]["points"][0]["uavs"] == 2
+    merged = merge(tmp_path / "m", [tmp_path / "e2e_tables_town05.json"], name="merged")
+    assert (tmp_path / "m" / "merged.md").exists() and "Table V" in merged["markdown"]

@@ -1,0 +1,228 @@
+"""The vectorised Milvus Lite search executor gives exactly the stock executor's results.
+
+Differential: the same in-process Milvus Lite collection is searched through the stock
+``execute_search_with_index`` and through ``services.memory.lite_search``'s, on snapshots that
+exercise every rule the executor implements — newest version across segments and the
+memtable (upserts), tombstones in the delta index and in the memtable (deletes before and
+after a flush), scalar filters, partitions, several queries per call, all three metrics, int
+and string primary keys — and the hits (ids, distances, entities, order) must be identical.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from milvus_lite.db import MilvusLite
+from milvus_lite.engine import collection as lite_collection
+from milvus_lite.schema.types import CollectionSchema, DataType, FieldSchema
+from milvus_lite.search import assembler, bitmap, executor_indexed
+
+from services.memory import lite_search
+
+DIM = 8
+STOCK = executor_indexed.execute_search_with_index
+STOCK_ASSEMBLE = assembler.assemble_candidates
+STOCK_MASK = bitmap.build_valid_mask
+
+
+def _schema(pk: DataType) -> CollectionSchema:
+    return CollectionSchema(
+        fields=[
+            FieldSchema(
+                name="id",
+                dtype=pk,
+                is_primary=True,
+                max_length=32 if pk == DataType.VARCHAR else None,
+            ),
+            FieldSchema(name="uav", dtype=DataType.VARCHAR, max_length=16),
+            FieldSchema(name="t", dtype=DataType.DOUBLE),
+            FieldSchema(name="vec", dtype=DataType.FLOAT_VECTOR, dim=DIM),
+        ]
+    )
+
+
+def _rows(rng: np.random.Generator, ids: list[int], key: type, tag: str) -> list[dict]:
+    vecs = rng.standard_normal((len(ids), DIM)).astype(np.float32)
+    vecs[:: max(len(ids) // 4, 1)] = vecs[0]  # exact ties between sources
+    return [
+        {
+            "id": key(i) if key is int else f"k{i:05d}",
+            "uav": f"u{i % 4}",
+            "t": float(i) + (0.5 if tag == "new" else 0.0),
+            "vec": v.tolist(),
+        }
+        for i, v in zip(ids, vecs, strict=True)
+    ]
+
+
+def _build(tmp: Path, pk: DataType, metric: str, seed: int):
+    rng = np.random.default_rng(seed)
+    key = int if pk == DataType.INT64 else str
+    db = MilvusLite(str(tmp))
+    col = db.create_collection("c", _schema(pk))
+    col.create_partition("p1")
+
+    def pkv(i: int):
+        return i if key is int else f"k{i:05d}"
+
+    col.insert(_rows(rng, list(range(0, 300)), key, "old"))
+    col.flush()  # segment 1
+    col.insert(_rows(rng, list(range(300, 500)), key, "old"), partition_name="p1")
+    col.flush()  # segment 2 (partition p1)
+    col.upsert(_rows(rng, list(range(100, 180)), key, "new"))  # newer versions in segment 3
+    col.delete([pkv(i) for i in range(20, 40)])  # tombstones folded at the next flush
+    col.flush()
+    col.delete([pkv(i) for i in range(150, 160)])  # deletes of rows in segments, not flushed
+    col.upsert(_rows(rng, list(range(170, 175)), key, "new"))  # memtable versions
+    col.insert(_rows(rng, list(range(500, 540)), key, "old"))  # memtable-only rows
+    col.create_index("vec", {"index_type": "FLAT", "metric_type": metric})
+    col.load()
+    return db, col, rng
+
+
+def _search(col, monkeypatch: pytest.MonkeyPatch, fn, **kw) -> list[list[dict]]:
+    with monkeypatch.context() as m:
+        m.setattr(lite_collection, "execute_search_with_index", fn)
+        return col.search(**kw)
+
+
+@pytest.mark.parametrize(
+    ("pk", "metric"),
+    [
+        (DataType.INT64, "COSINE"),
+        (DataType.INT64, "IP"),
+        (DataType.INT64, "L2"),
+        (DataType.VARCHAR, "IP"),
+    ],
+)
+def test_same_hits_as_stock_executor(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, pk: DataType, metric: str
+) -> None:
+    db, col, rng = _build(tmp_path, pk, metric, seed=7)
+    try:
+        assert len(col._segments_snapshot()) >= 3, "the snapshot should span several segments"
+        cases = [
+            {},
+            {"expr": 'uav in ["u1", "u2"]'},
+            {"expr": "t > 120 and t < 400"},
+            {"partition_names": ["p1"]},
+            {"expr": 'uav == "u3"', "partition_names": ["_default"]},
+        ]
+        for case in cases:
+            for top_k in (1, 7, 60, 1000):
+                queries = rng.standard_normal((3, DIM)).astype(np.float32).tolist()
+                kw = dict(
+                    query_vectors=queries,
+                    top_k=top_k,
+                    output_fields=["uav", "t"],
+                    anns_field="vec",
+                    **case,
+                )
+                stock = _search(col, monkeypatch, STOCK, **kw)
+                ours = _search(col, monkeypatch, lite_search.execute_search_with_index, **kw)
+                assert ours == stock, (case, top_k)
+                # ...and twice more: the second call is served from the dedup cache
+                assert (
+                    _search(col, monkeypatch, lite_search.execute_search_with_index, **kw) == stock
+                )
+        # the rules themselves, not only agreement: deleted ids never come back, the newest
+        # version of an upserted id is the one returned
+        every = _search(
+            col,
+            monkeypatch,
+            lite_search.execute_search_with_index,
+            query_vectors=[[1.0] * DIM],
+            top_k=2000,
+            output_fields=["t"],
+            anns_field="vec",
+        )[0]
+        got = {h["id"]: h["entity"]["t"] for h in every}
+        name = (lambda i: i) if pk == DataType.INT64 else (lambda i: f"k{i:05d}")
+        assert not {name(i) for i in [*range(20, 40), *range(150, 160)]} & set(got)
+        assert got[name(120)] == 120.5 and got[name(172)] == 172.5
+        assert len(got) == len(every) == 540 - 30, "each live id exactly once"
+    finally:
+        db.close()
+
+
+def _scalar(col, monkeypatch: pytest.MonkeyPatch, ours: bool, call):
+    with monkeypatch.context() as m:
+        if ours:
+            m.setattr(
+                lite_collection, "assemble_candidates", lite_search.assemble_scalar_candidates
+            )
+            m.setattr(bitmap, "build_valid_mask", lite_search.build_valid_mask)
+        else:
+            m.setattr(lite_collection, "assemble_candidates", STOCK_ASSEMBLE)
+            m.setattr(bitmap, "build_valid_mask", STOCK_MASK)
+        return call(col)
+
+
+@pytest.mark.parametrize("pk", [DataType.INT64, DataType.VARCHAR])
+def test_same_query_rows_and_counts_as_stock(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, pk: DataType
+) -> None:
+    db, col, _ = _build(tmp_path, pk, "IP", seed=11)
+    try:
+        calls = [
+            lambda c: c.query(expr="", output_fields=["uav", "t"]),
+            lambda c: c.query(expr='uav in ["u0", "u2"] and t >= 100', output_fields=["t"]),
+            lambda c: c.query(expr="t < 200", output_fields=["uav"], limit=25, offset=10),
+            lambda c: c.query(expr="", output_fields=["t"], limit=40, order_by_pk=True),
+            lambda c: c.query(expr='uav == "u1"', partition_names=["p1"], output_fields=["t"]),
+            lambda c: c.query(expr="t > 100000", output_fields=["t"]),  # nothing matches
+            lambda c: c.num_entities,
+        ]
+        for i, call in enumerate(calls):
+            stock = _scalar(col, monkeypatch, False, call)
+            ours = _scalar(col, monkeypatch, True, call)
+            assert ours == stock, i
+            assert _scalar(col, monkeypatch, True, call) == stock, i  # served from the cache
+        assert _scalar(col, monkeypatch, True, lambda c: c.num_entities) == 540 - 30
+    finally:
+        db.close()
+
+
+def test_build_valid_mask_matches_stock_on_plain_lists() -> None:
+    """The num_entities path passes lists; every rule still holds (dedup, both tombstones)."""
+
+    class Delta:
+        _map = {3: 10, 5: 1, 6: 8}
+
+        def is_deleted(self, pk, seq):
+            return self._map.get(pk, -1) > seq
+
+    class Memtable:
+        def delete_index_snapshot(self):
+            return {4: (9, "_default")}
+
+    pks = [1, 2, 3, 2, 4, 5, 3, 6]
+    seqs = np.array([1, 2, 3, 7, 4, 5, 11, 8], dtype=np.uint64)
+    flt = np.array([1, 1, 1, 1, 1, 1, 0, 1], dtype=bool)
+    for f in (None, flt):
+        stock = STOCK_MASK(pks, seqs, Delta(), filter_mask=f, memtable=Memtable())
+        ours = lite_search.build_valid_mask(pks, seqs, Delta(), filter_mask=f, memtable=Memtable())
+        assert ours.tolist() == stock.tolist()
+    assert ours.tolist() == [True, False, False, True, False, True, False, True]
+
+
+def test_newest_version_masks_rule() -> None:
+    pks = [np.array([1, 2, 3], dtype=np.int64), np.array([2, 3, 4], dtype=np.int64)]
+    seqs = [np.array([5, 9, 1], dtype=np.int64), np.array([7, 2, 3], dtype=np.int64)]
+    a, b = lite_search.newest_version_masks(list(zip(pks, seqs, strict=True)))
+    assert a.tolist() == [True, True, False] and b.tolist() == [False, True, True]
+
+
+def test_install_refuses_an_unchecked_release(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(lite_search, "milvus_lite_release", lambda: "9.0.0")
+    assert lite_search.install() is False
+    assert lite_collection.execute_search_with_index is STOCK
+    assert lite_collection.assemble_candidates is STOCK_ASSEMBLE
+
+
+def test_embedded_server_runs_with_the_vectorised_executor(milvus_server: object) -> None:
+    """The session's server (started like `laqa up` starts it) logs that the executor is on."""
+    log = Path(milvus_server.data_dir).parent / "milvus.log"  # type: ignore[attr-defined]
+    assert "with the vectorised search executor" in log.read_text()
