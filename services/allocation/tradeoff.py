@@ -69,8 +69,9 @@ def candidate_points(instance: Instance, *, grid: int = 11) -> tuple[Point, Poin
         add(cur)
     h = instance.direct_gain
     solo_rate = np.log2(1 + h * min(instance.p_max_w, instance.p_sum_w) / instance.noise_power_w)
-    w_bar = w / w.max() if w.max() > 0 else w
-    r_bar = solo_rate / solo_rate.max()
+    # an empty fleet or all-zero weights / rates: nothing to normalise by
+    w_bar = w / w.max() if w.size and w.max() > 0 else w
+    r_bar = solo_rate / solo_rate.max() if solo_rate.size and solo_rate.max() > 0 else solo_rate
     for theta in np.linspace(0, 1, grid):
         mask, _ = greedy_fill(instance, np.argsort(-(theta * w_bar + (1 - theta) * r_bar)))
         add(mask)

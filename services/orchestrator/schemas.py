@@ -59,8 +59,12 @@ class ExamSettings(BaseModel):
     questions_per_uav: int | None = Field(10, ge=1, le=200, description="L_k")
     total_questions: int | None = Field(None, ge=1, le=20000, description="L, split by η")
     pilots_per_uav: int = Field(10, ge=1, le=1000, description="pilot frames each UAV sends")
-    pilot_ratio: float | None = Field(None, gt=0, le=1)
-    sampling: Literal["random", "keyframe"] = "random"
+    pilot_ratio: float | None = Field(
+        None, gt=0, le=1, description="GAE keeps this fraction of the received pilots"
+    )
+    sampling: Literal["random", "keyframe", "keyframe_pair"] = Field(
+        "random", description="how GAE picks among the received pilots (pilot_ratio < 1)"
+    )
     backend: str | None = None
 
 

@@ -420,7 +420,7 @@ def _corroborate(
     w = CORROBORATION_WINDOW_S
     windows = [(ev.uav_id, ev.time - w, ev.time + w) for ev in todo]
     # only the frames that can have seen the same ground (same_ground re-checks the circle)
-    near = [(ev.pose[0], ev.pose[1], corroboration_reach_m(ev)) for ev in todo]
+    boxes = [(ev.pose[0], ev.pose[1], corroboration_reach_m(ev)) for ev in todo]
     truncated = False
     if hasattr(retriever, "search_time_windows"):  # one query for every window
         limit = min(NEIGHBOUR_LIMIT * len(windows), MAX_QUERY_ROWS)
@@ -428,9 +428,9 @@ def _corroborate(
             trace,
             0,
             "search_time",
-            {"windows": [list(x) for x in windows], "near": [list(x) for x in near], "k": limit},
+            {"windows": [list(x) for x in windows], "near": [list(x) for x in boxes], "k": limit},
             lambda: retriever.search_time_windows(  # type: ignore[attr-defined]
-                windows, limit=limit, near=near
+                windows, limit=limit, near=boxes
             ),
         )
         trace[-1]["step"] = "corroborate"

@@ -188,3 +188,14 @@ def test_region_sweep_spans_both_endpoints(allocation_url: str) -> None:
     assert pts[2]["objective"] >= max(p["objective"] for p in pts) - 1e-12
     assert pts[0]["sum_rate_bps"] >= max(p["sum_rate_bps"] for p in pts) - 1e-6
     assert pts[2]["psi_bar"] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("path", ["/allocate", "/allocate/region"])
+def test_an_empty_fleet_is_an_empty_decision_not_a_500(allocation_url: str, path: str) -> None:
+    """Found by the schemathesis fuzzer: /allocate/region divided by the max of no weights."""
+    req = {**copy.deepcopy(EXAMPLE_REQUEST), "uavs": [], "channel": {"gains": []}}
+    r = httpx.post(allocation_url + path, json=req, timeout=30)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    selections = [p["selected"] for p in body["points"]] if "points" in body else [body["selected"]]
+    assert selections and all(s == [] for s in selections)
