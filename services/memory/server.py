@@ -2,15 +2,15 @@
 
 Milvus Lite locks its data directory to one process, so the embedded stack runs
 ``milvus-lite server`` once and every process (API, workers, CLI) connects to it by URI, exactly as
-it would to a Milvus standalone deployment. By default it runs through
-``services.memory.lite_server``, the same server with a vectorised search executor.
+it would to a Milvus standalone deployment. It runs through ``services.memory.lite_server``:
+the same server, with corrupt index sidecars rebuilt and (unless ``fast_search=False``) a
+vectorised search executor.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -52,12 +52,9 @@ class MilvusLiteServer:
     def start(self, *, timeout_s: float = 60.0, log_path: Path | None = None) -> MilvusLiteServer:
         """Spawn the server and wait until it accepts connections."""
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        if self.fast_search:
-            cmd = [sys.executable, "-m", "services.memory.lite_server"]
-        else:
-            cmd = [
-                shutil.which("milvus-lite") or str(Path(sys.executable).with_name("milvus-lite"))
-            ]
+        cmd = [sys.executable, "-m", "services.memory.lite_server"]
+        if not self.fast_search:
+            cmd.append("--stock-search")
         log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
         cmd += ["server", "--data-dir", str(self.data_dir), "--host", self.host]
         cmd += ["--port", str(self.port)]

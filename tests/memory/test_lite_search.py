@@ -226,3 +226,39 @@ def test_embedded_server_runs_with_the_vectorised_executor(milvus_server: object
     """The session's server (started like `laqa up` starts it) logs that the executor is on."""
     log = Path(milvus_server.data_dir).parent / "milvus.log"  # type: ignore[attr-defined]
     assert "with the vectorised search executor" in log.read_text()
+
+
+def test_a_truncated_index_sidecar_is_rebuilt_on_load(tmp_path: Path) -> None:
+    """A server killed while saving a segment's index left a cut-short ``.idx``; the stock
+    engine then refuses to load the collection, the installed wrapper rebuilds the file."""
+    from milvus_lite.storage.segment import Segment
+
+    from services.memory import lite_sidecars
+
+    stock_build = Segment.build_or_load_index
+    db, col, rng = _build(tmp_path, DataType.INT64, "IP", seed=3)
+    query = rng.standard_normal((1, DIM)).astype(np.float32).tolist()
+    before = col.search(query_vectors=query, top_k=5, anns_field="vec", output_fields=["t"])
+    db.close()
+    sidecars = sorted(tmp_path.rglob("*.idx"))
+    assert sidecars, "the FLAT index should have been saved next to the segments"
+    sidecars[0].write_bytes(sidecars[0].read_bytes()[:90])  # header only, data cut short
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(Segment, "build_or_load_index", stock_build)  # restored (with the next)
+        m.setattr(Segment, "build_or_load_scalar_index", Segment.build_or_load_scalar_index)
+        db2 = MilvusLite(str(tmp_path))
+        with pytest.raises(Exception, match="not fully written|read"):
+            db2.get_collection("c").load()
+        db2.close()
+        assert lite_sidecars.install()
+        assert lite_sidecars.install()  # idempotent: wraps once
+        db3 = MilvusLite(str(tmp_path))
+        try:
+            col3 = db3.get_collection("c")
+            col3.load()
+            after = col3.search(query_vectors=query, top_k=5, anns_field="vec", output_fields=["t"])
+            assert after == before
+            assert len(sidecars[0].read_bytes()) > 90  # saved again, whole
+        finally:
+            db3.close()
