@@ -99,9 +99,9 @@ class MemoryStore:
     def _index_params(self) -> Any:
         params = self.client.prepare_index_params()
         # FLAT is exact; Milvus Lite ignores HNSW/IVF build parameters anyway. Inner product
-        # over unit vectors (both sides normalised in `_unit`) is cosine similarity without
-        # the per-search normalisation of the whole matrix Milvus Lite's COSINE does
-        # (measured: 2-3x per search over 100k rows). Collections made with COSINE keep it.
+        # over unit vectors (both sides normalised by `_vector(..., unit=True)`) is cosine
+        # similarity without the per-search normalisation of the whole matrix Milvus Lite's
+        # COSINE does (measured: 2-3x per search over 100k rows). COSINE collections keep it.
         params.add_index("embedding", index_type="FLAT", metric_type="IP")
         params.add_index("position", index_type="FLAT", metric_type="L2")
         return params
@@ -203,7 +203,7 @@ class MemoryStore:
                 f"{where}.caption is longer than {MAX_CAPTION_BYTES} UTF-8 bytes",
                 details={"field": "caption"},
             )
-        vec = _unit(self._vector(rec.embedding, self.dim, f"{where}.embedding"))
+        vec = self._vector(rec.embedding, self.dim, f"{where}.embedding", unit=True)
         row: dict[str, Any] = {
             "id": int(rec.id),
             "uav_id": uav_id,
@@ -219,7 +219,7 @@ class MemoryStore:
         return row
 
     @staticmethod
-    def _vector(value: Any, dim: int, name: str) -> list[float]:
+    def _vector(value: Any, dim: int, name: str, *, unit: bool = False) -> list[float]:
         try:
             arr = np.asarray(value, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError) as exc:
@@ -232,6 +232,9 @@ class MemoryStore:
             )
         if not np.all(np.isfinite(arr)):
             raise InvalidInput(f"{name} must be finite (no NaN/inf)", details={"field": name})
+        if unit:  # scaled to length 1; a zero vector stays zero (similarity 0 to everything)
+            norm = float(np.linalg.norm(arr))
+            arr = arr / norm if norm > 0.0 else arr
         return arr.astype(np.float32).tolist()
 
     def delete(self, collection: Collection, ids: Sequence[int]) -> None:
@@ -359,7 +362,7 @@ class MemoryStore:
         cosine similarity.
         """
         k = _check_k(k, "k")
-        vec = _unit(self._vector(query_vec, self.dim, "query_vec"))
+        vec = self._vector(query_vec, self.dim, "query_vec", unit=True)
         rows = self._search(collection, "embedding", vec, k, filters)
         return [_hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
 
@@ -379,7 +382,8 @@ class MemoryStore:
         """
         k = _check_k(k, "k")
         vecs = [
-            _unit(self._vector(v, self.dim, f"query_vecs[{i}]")) for i, v in enumerate(query_vecs)
+            self._vector(v, self.dim, f"query_vecs[{i}]", unit=True)
+            for i, v in enumerate(query_vecs)
         ]
         if not vecs:
             return []
@@ -620,13 +624,6 @@ def _is_connection_error(code: Any, msg: str) -> bool:
         or "connection" in low
         or "deadline" in low
     )
-
-
-def _unit(vec: list[float]) -> list[float]:
-    """``vec`` scaled to length 1 (a zero vector stays zero: similarity 0 to everything)."""
-    arr = np.asarray(vec, dtype=np.float64)
-    norm = float(np.linalg.norm(arr))
-    return vec if norm == 0.0 else (arr / norm).astype(np.float32).tolist()
 
 
 def _uri(client: MilvusClient) -> str:
