@@ -24,45 +24,23 @@ from services.benchmark.e2e import (
     two_timescale,
 )
 from services.benchmark.tables import TOWN05_METHODS
+from tests.benchmark.trials import synthetic_trial
 
 
 def _trial(preset: str, seed: int = 0) -> Trial:
-    from services.simulator.generate import generate_scenario
-
-    sc = generate_scenario(preset, seed=seed)
-    ids = [u.id for u in sc.uavs]
-    rng = np.random.default_rng(seed)
-    qom = {
-        u: float(v) for u, v in zip(ids, rng.choice([0.0, 0.1, 0.3, 0.6], len(ids)), strict=True)
-    }
-    ch = sc.channels
-    seen = {u: {o.id for o in sc.objects if u in o.seen_by} for u in ids}
+    trial = synthetic_trial(
+        preset, seed=seed, draw_qom=lambda rng, n: rng.choice([0.0, 0.1, 0.3, 0.6], n)
+    )
+    sc = trial.scenario
+    seen = {u: {o.id for o in sc.objects if u in o.seen_by} for u in trial.ids}
     n_obj = max(len(sc.objects), 1)
 
     def ask(uav_ids):  # stand-in QA: share of objects the memory has seen
         got = set().union(*(seen[u] for u in uav_ids)) if uav_ids else set()
         return len(got) / n_obj, {}
 
-    return Trial(
-        preset=preset,
-        seed=seed,
-        scenario=sc,
-        ids=ids,
-        m0=ids[:3],
-        scores={u: 10 * q for u, q in qom.items()},
-        qoms=qom,
-        eta={u: 1.0 / len(ids) for u in ids},
-        payload_bits={
-            u: float(len(sc.frames_of(u)) * sc.uavs[i].payload_bits) for i, u in enumerate(ids)
-        },
-        pilot_bits={u: 10.0 * sc.uavs[i].payload_bits for i, u in enumerate(ids)},
-        coverage_m2={u.id: float(u.coverage_m2) for u in sc.uavs},
-        similarity={u: float(v) for u, v in zip(ids, rng.uniform(0.5, 1, len(ids)), strict=True)},
-        h=np.asarray(ch.h)[[ch.uav_ids.index(u) for u in ids]],
-        questions=[],
-        ask=ask,
-        close=lambda: None,
-    )
+    trial.ask = ask
+    return trial
 
 
 @pytest.fixture(scope="module")

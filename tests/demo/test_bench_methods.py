@@ -19,6 +19,7 @@ from services.allocation.feasibility import min_power
 from services.allocation.problem import Instance
 from services.allocation.solvers import solve
 from services.benchmark.e2e import Trial, two_timescale
+from tests.benchmark.trials import synthetic_trial
 
 
 def _instance(qom: list[float]) -> Instance:
@@ -63,32 +64,7 @@ def test_fill_never_displaces_a_positive_weight_uav() -> None:
 @pytest.fixture(scope="module")
 def town05_trial() -> Trial:
     """A full-size Town05 scenario as a trial with a constant exam and no QA."""
-    from services.simulator.generate import generate_scenario
-
-    sc = generate_scenario("town05", seed=0)
-    ids = [u.id for u in sc.uavs]
-    payload = {u: float(len(sc.frames_of(u)) * sc.uavs[i].payload_bits) for i, u in enumerate(ids)}
-    ch = sc.channels
-    rng = np.random.default_rng(0)
-    qom = {u: float(v) for u, v in zip(ids, rng.uniform(0, 1, len(ids)), strict=True)}
-    return Trial(
-        preset="town05",
-        seed=0,
-        scenario=sc,
-        ids=ids,
-        m0=ids[:3],
-        scores={u: 10 * q for u, q in qom.items()},
-        qoms=qom,
-        eta={u: 1.0 / len(ids) for u in ids},
-        payload_bits=payload,
-        pilot_bits={u: 10.0 * sc.uavs[i].payload_bits for i, u in enumerate(ids)},
-        coverage_m2={u.id: float(u.coverage_m2) for u in sc.uavs},
-        similarity={u: float(v) for u, v in zip(ids, rng.uniform(0.5, 1, len(ids)), strict=True)},
-        h=np.asarray(ch.h)[[ch.uav_ids.index(u) for u in ids]],
-        questions=[],
-        ask=lambda _ids: (0.0, {}),
-        close=lambda: None,
-    )
+    return synthetic_trial("town05", seed=0, draw_qom=lambda rng, n: rng.uniform(0, 1, n))
 
 
 def test_two_timescale_survives_blocked_snapshots_and_keeps_each_methods_own_set(
