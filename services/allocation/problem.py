@@ -210,8 +210,14 @@ class Instance:
 
     @property
     def gamma(self) -> FloatArray:
-        """SINR targets γ_k = 2^λ_k − 1 that complete each upload, (K,)."""
-        return np.expm1(self.lam * np.log(2.0))
+        """SINR targets γ_k = 2^λ_k − 1 that complete each upload, (K,).
+
+        A payload far beyond the window (λ ≳ 1024 bit/s/Hz, e.g. a fast-timescale step with
+        seconds left) gives γ = inf: no power reaches it, which every feasibility test reads
+        as "cannot finish", so the overflow is expected and not warned about.
+        """
+        with np.errstate(over="ignore"):
+            return np.expm1(self.lam * np.log(2.0))
 
     @property
     def required_rate_bps(self) -> FloatArray:

@@ -147,9 +147,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     out = []
     try:
         for seed in (int(s) for s in a.seeds.split(",")):
-            kw: dict[str, Any] = (
-                {"m0_size": 3, "eta_prior": "rescue"} if a.preset == "town05" else {}
-            )
+            kw: dict[str, Any] = {}
+            if a.preset == "town05":  # Table V's trial: 3 random M0 UAVs, the rescue mission
+                kw = {"m0_size": 3, "eta_prior": "rescue", "question_set": "rescue"}
             trial = run_trial(
                 env,
                 preset=a.preset,

@@ -94,6 +94,9 @@ class Env:
             self._server.stop()
 
 
+QUESTION_SETS = ("scene", "rescue")
+
+
 @dataclass
 class Trial:
     """One scenario realisation after the exam: everything the methods are compared on."""
@@ -112,10 +115,10 @@ class Trial:
     similarity: dict[str, float]
     h: np.ndarray  # (K, N) static / pre-flight snapshot
     questions: list[dict[str, Any]]
-    ask: Callable[[Sequence[str]], tuple[float, dict[str, float]]]
+    ask: Callable[..., tuple[float, dict[str, float]]]  # (uav_ids, qset=None)
     close: Callable[[], None]
     timings_s: dict[str, float] = field(default_factory=dict)
-    verdicts: Callable[[Sequence[str]], list[bool]] | None = None
+    verdicts: Callable[..., list[bool]] | None = None  # (uav_ids, qset=None)
     exam_records: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     reexam: Callable[..., dict[str, Any]] | None = None  # run_trial: exam with other pilots
 
@@ -162,6 +165,7 @@ def run_trial(
     pilot_sampling: str | None = None,
     m0_size: int | None = None,
     eta_prior: str = "data_size",
+    question_set: str = "scene",
     progress: Progress | None = None,
 ) -> Trial:
     """Simulate, ingest M0 and pilots, run the GAE exam, ingest the remaining candidates.
@@ -173,11 +177,17 @@ def run_trial(
     the ``gae_pilot_ratio`` setting), picked by ``pilot_sampling`` (default
     ``gae_pilot_sampling``), exactly as the simulated fleet of a round picks them.
     ``Trial.reexam`` runs a further exam on the same trial with other pilots.
+    ``question_set`` picks what ``Trial.ask`` scores: ``"scene"`` the scenario's own questions
+    (every object), ``"rescue"`` questions about the rescue targets only (Town05's mission,
+    :func:`~services.simulator.questions.mission_questions`); ``Trial.ask(ids, "scene")``
+    still scores the other set on the same memory.
     """
+    if question_set not in QUESTION_SETS:
+        raise ValueError(f"question_set must be one of {QUESTION_SETS}, got {question_set!r}")
     from services.db.migrate import upgrade
     from services.db.session import make_engine, session_scope
     from services.gae import service as gae
-    from services.gae.priors import belief_map_prior, rescue_belief_map
+    from services.gae.priors import belief_map_prior, footprint_points, rescue_belief_map
     from services.gae.schemas import ExamCreate
     from services.ingestion import service as ingestion
     from services.ingestion.schemas import UavCreate
@@ -185,7 +195,9 @@ def run_trial(
     from services.memory.store import MemoryStore
     from services.qa import service as qa
     from services.qa.schemas import AskRequest
+    from services.simulator.classes import RESCUE_LABELS
     from services.simulator.generate import generate_scenario
+    from services.simulator.questions import mission_questions
 
     say = progress or (lambda _m: None)
     t: dict[str, float] = {}
@@ -244,12 +256,11 @@ def run_trial(
     t0 = time.perf_counter()
     payload = {u: float(sum(f.payload_bits for f in frames[u])) for u in ids}
     if eta_prior == "rescue":
-        boxes = sc.world.building_boxes()
-        centres = np.column_stack(
-            [(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2]
-        )
+        # distance to walls, not to building centres: by centres the urban routes hold 32 % of
+        # the rescue prior on seeds 0-5, by walls 17 % (the paper's rescue map: 6 %)
+        walls = footprint_points(sc.world.building_boxes())
         x0, y0, x1, y1 = sc.world.bounds
-        grid = rescue_belief_map(centres, extent_m=(x0, x1, y0, y1), shape=(60, 60))
+        grid = rescue_belief_map(walls, extent_m=(x0, x1, y0, y1), shape=(60, 60))
         routes = {u: np.array([f.pose[:2] for f in frames[u]]) for u in ids}
         eta = belief_map_prior(routes, grid, extent_m=(x0, x1, y0, y1))
     else:
@@ -319,20 +330,30 @@ def run_trial(
     sample = {u: [f.caption for f in evenly_spaced(frames[u], 25)] for u in ids}
     mem_caps = [f.caption for u in m0 for f in evenly_spaced(frames[u], 200)]
     similarity = semcom_similarity(env.encoder.encode, sample, mem_caps)
-    questions = [
-        {"id": q.id, "type": q.type, "question": q.question, "expected": q.expected}
-        for q in sc.questions
-    ]
-    cache: dict[tuple[str, ...], tuple[float, dict[str, float], list[bool]]] = {}
 
-    def verdicts(uav_ids: Sequence[str]) -> list[bool]:
+    def as_dicts(qs: Sequence[Any]) -> list[dict[str, Any]]:
+        return [
+            {"id": q.id, "type": q.type, "question": q.question, "expected": q.expected} for q in qs
+        ]
+
+    sets = {"scene": as_dicts(sc.questions)}
+    if question_set == "rescue":
+        sets["rescue"] = as_dicts(mission_questions(sc, RESCUE_LABELS, seed=seed))
+    questions = sets[question_set]
+    cache: dict[tuple[Any, ...], tuple[float, dict[str, float], list[bool]]] = {}
+
+    def verdicts(uav_ids: Sequence[str], qset: str | None = None) -> list[bool]:
         """Per-question correctness of M0 ∪ ``uav_ids`` (in question order)."""
-        ask(uav_ids)
-        return cache[tuple(sorted(set(uav_ids)))][2]
+        ask(uav_ids, qset)
+        return cache[(qset or question_set, *sorted(set(uav_ids)))][2]
 
-    def ask(uav_ids: Sequence[str]) -> tuple[float, dict[str, float]]:
+    def ask(uav_ids: Sequence[str], qset: str | None = None) -> tuple[float, dict[str, float]]:
+        name = qset or question_set
+        if name not in sets:
+            raise ValueError(f"this trial has no {name!r} question set (has {sorted(sets)})")
+        questions = sets[name]
         key = tuple(sorted(set(uav_ids)))
-        if key not in cache:
+        if (name, *key) not in cache:
             if not key:
                 acc, per, ok = qa_accuracy(questions, lambda q: {})
             else:
@@ -349,8 +370,8 @@ def run_trial(
                         return r.model_dump()
 
                 acc, per, ok = qa_accuracy(questions, one)
-            cache[key] = (acc, per, ok)
-        return cache[key][0], cache[key][1]
+            cache[(name, *key)] = (acc, per, ok)
+        return cache[(name, *key)][0], cache[(name, *key)][1]
 
     def close() -> None:
         store.drop_collections()
@@ -554,28 +575,109 @@ def mission_window_s(trial: Trial) -> float:
     return float(times[-1] + step)
 
 
-def _spend_budget(power_w: np.ndarray, p_max_w: float, p_sum_w: float) -> np.ndarray:
-    """Scale minimal powers up by one common factor until P_sum or some P_max binds.
+PLANNED_CHECK_SOLVERS = frozenset({"pso", "exact", "l2m", "relax_round", "waterfilling"})
+"""MemCen solvers: their slow-timescale set is checked on the planned trajectory's channel."""
 
-    A common factor raises every active SINR (H p c / (Σ I p c + σ²) grows with c), so every
-    member still meets its just-in-time rate and uploads ahead of it while the link is good:
-    a UAV that will be blocked later is then less likely to miss the deadline. The paper's
-    allocations likewise exhaust P_sum (capped water filling, §IV-D; Table V's sum rates are
-    well above the payloads' minimum).
+
+def planned_gains(trial: Trial) -> list[np.ndarray]:
+    """Per-snapshot effective gains the server can predict before the flight.
+
+    The planned trajectories fix each link's distance and blockage at every second, so the
+    large-scale gain g_k(t) (path loss, shadowing, 20-dB blockage) is known; small-scale fading
+    is not, and its expectation gives the MRC statistics E‖h_k‖² = N·g_k(t), interference
+    ≈ g_j(t) (:func:`statistical_gains`). With N = 256 antennas the fading hardens, so this
+    predicts the per-second rates well. Returns one (K, K) matrix per snapshot.
     """
-    p = np.asarray(power_w, dtype=float)
-    if p.max(initial=0.0) <= 0:
-        return p
-    c = min(p_sum_w / p.sum(), p_max_w / p.max())
-    return p * max(c, 1.0)
+    from services.simulator import channels as chan
+
+    ch, c = trial.scenario.channels, trial.comm
+    rows = [ch.uav_ids.index(u) for u in trial.ids]
+    g = chan.path_gain(
+        np.asarray(ch.distances_series_m)[:, rows],
+        np.asarray(ch.blocked_series)[:, rows],
+        ref_path_loss_db=c.ref_path_loss_db,
+        shadowing_db=c.shadowing_db,
+        path_loss_exponent=c.path_loss_exponent,
+        blockage_loss_db=c.blockage_loss_db,
+    )
+    n = int(np.asarray(ch.h_series).shape[-1])
+    return [statistical_gains(g[s], n) for s in range(g.shape[0])]
 
 
-def _rates_bps(
-    gains: np.ndarray, power_w: np.ndarray, bandwidth_hz: float, noise_w: float
-) -> np.ndarray:
-    h = np.diag(gains)
-    interference = gains @ power_w - h * power_w
-    return bandwidth_hz * np.log2(1.0 + h * power_w / (interference + noise_w))
+def _vec(trial: Trial, values: dict[str, float]) -> np.ndarray:
+    return np.array([float(values[u]) for u in trial.ids])
+
+
+def _radio(trial: Trial, noise_power_w: float) -> dict[str, float]:
+    c = trial.comm
+    return {
+        "bandwidth_hz": float(c.bandwidth_hz),
+        "noise_power_w": float(noise_power_w),
+        "p_max_w": float(c.power_max_w),
+        "p_sum_w": float(c.power_sum_w),
+    }
+
+
+def upload_window(
+    trial: Trial,
+    selected: Sequence[str],
+    gains: Sequence[np.ndarray],
+    *,
+    times: np.ndarray,
+    window_s: float,
+    need: dict[str, float],
+    priority: dict[str, float],
+    noise_power_w: float,
+    policy: str = "eager",
+) -> tuple[dict[str, float], list[float]]:
+    """The fast timescale over the trial's upload window (``services.allocation.schedule``):
+    bits still missing per UAV, and the sum rate of each snapshot."""
+    from services.allocation.schedule import replay_window
+
+    left, sums = replay_window(
+        gains,
+        times,
+        window_s,
+        np.isin(trial.ids, list(selected)),
+        _vec(trial, need),
+        _vec(trial, priority),
+        policy=policy,
+        **_radio(trial, noise_power_w),
+    )
+    return dict(zip(trial.ids, left.tolist(), strict=True)), sums
+
+
+def deliverable_set(
+    trial: Trial,
+    selected: Sequence[str],
+    planned: Sequence[np.ndarray],
+    *,
+    times: np.ndarray,
+    window_s: float,
+    need: dict[str, float],
+    priority: dict[str, float],
+    noise_power_w: float,
+    policy: str = "eager",
+    margin: float = 0.05,
+) -> list[str]:
+    """MemCen's slow-timescale set, made deliverable on the planned trajectory's channel
+    (:func:`services.allocation.schedule.deliverable_subset`, value η·QoM)."""
+    from services.allocation.schedule import deliverable_subset
+
+    keep = deliverable_subset(
+        planned,
+        times,
+        window_s,
+        np.isin(trial.ids, list(selected)),
+        _vec(trial, need),
+        np.array([trial.eta[u] * trial.qoms[u] for u in trial.ids]),
+        _vec(trial, priority),
+        policy=policy,
+        margin=margin,
+        **_radio(trial, noise_power_w),
+    )
+    chosen = [u for u, k in zip(trial.ids, keep, strict=True) if k]
+    return [u for u in selected if u in chosen] + [u for u in chosen if u not in selected]
 
 
 def two_timescale(
@@ -600,18 +702,23 @@ def two_timescale(
     finished stop transmitting, the others get the minimal powers for the rate that finishes
     their *remaining* bits by the window's end (remaining / (W − t)), so a UAV that fell
     behind during a blockage catches up later. ``policy="eager"`` then spends the rest of the
-    budget with one common scale factor (:func:`_spend_budget`); ``"jit"`` keeps the minimal
+    budget with one common scale factor (``schedule.spend_budget``); ``"jit"`` keeps the minimal
     powers. When a snapshot cannot carry the whole set, members it cannot serve even alone
     pause first, then the method's own lowest-priority members (:func:`_drop_priority`).
     Delivered bits integrate each snapshot's rate until the next one. Uploads short of their
     payload at the window's end are incomplete: dropped from the memory and the UAV count.
+    MemCen's solvers (:data:`PLANNED_CHECK_SOLVERS`) also replay their set on the planned
+    trajectory's predicted channel before the flight and keep a deliverable one
+    (:func:`deliverable_set`): the deadline is a constraint of MemCen's problem, and on a
+    dynamic channel one statistic per link cannot check it. The baselines keep the set their
+    own objective picks, as the paper runs them.
     """
     from services.allocation.problem import pilot_time
-    from services.allocation.schemas import PowerRequest
-    from services.allocation.service import allocate, allocate_power
+    from services.allocation.schedule import POLICIES
+    from services.allocation.service import allocate
 
-    if policy not in ("eager", "jit"):
-        raise ValueError(f"policy must be 'eager' or 'jit', got {policy!r}")
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     sc, c = trial.scenario, trial.comm
     noise = float(noise_power_w or c.noise_power_w)
     ch = sc.channels
@@ -636,6 +743,7 @@ def two_timescale(
         p_sum_w=c.power_sum_w,
     )
     snapshot_gains = [gains_of(series[s], c.receiver, noise) for s in range(len(times))]
+    planned = planned_gains(trial) if ch.is_dynamic else snapshot_gains
     need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
     out = []
     for name, solver in methods:
@@ -649,36 +757,31 @@ def two_timescale(
         )
         dec = allocate(req)
         sel = [u for u in dec.selected if u in set(dec.delivered)]
-        left = dict(need)
-        rate_sum: list[float] = []
         prio = _drop_priority(trial, solver, path_gain)
-        if sel:
-            ends = np.append(times[1:], window)
-            for s_idx, t_now in enumerate(times):
-                t_now = float(t_now)
-                dt = float(min(ends[s_idx], window) - t_now)
-                active = [u for u in sel if left[u] > need[u] * 1e-6]
-                if dt <= 0 or not active:
-                    continue
-                g = snapshot_gains[s_idx]
-                body = allocation_request(
-                    trial, solver=solver, gains=g, deadline_s=window, noise_power_w=noise
-                ).model_dump()
-                for row in body["uavs"]:
-                    u = row["id"]
-                    # remaining bits by the window's end: λ = left / ((W − t) B)
-                    row["payload_bits"] = row["pilot_bits"] + max(left[u], 0.0)
-                    row["qom"], row["eta"] = max(prio[u], 0.0) + 1e-12, 1.0
-                body["pilot_time_s"] = t_now
-                pr = allocate_power(PowerRequest(**body, selected=active))
-                p = np.array([pr.power_w[u] for u in trial.ids])
-                if policy == "eager":
-                    p = _spend_budget(p, c.power_max_w, c.power_sum_w)
-                rate = _rates_bps(g, p, c.bandwidth_hz, noise)
-                for i, u in enumerate(trial.ids):
-                    if u in active:
-                        left[u] -= float(rate[i]) * dt
-                rate_sum.append(float(rate.sum()))
+        chosen = list(sel)
+        if solver in PLANNED_CHECK_SOLVERS and ch.is_dynamic:
+            sel = deliverable_set(
+                trial,
+                sel,
+                planned,
+                times=times,
+                window_s=window,
+                need=need,
+                priority=prio,
+                noise_power_w=noise,
+                policy=policy,
+            )
+        left, rate_sum = upload_window(
+            trial,
+            sel,
+            snapshot_gains,
+            times=times,
+            window_s=window,
+            need=need,
+            priority=prio,
+            noise_power_w=noise,
+            policy=policy,
+        )
         complete = [u for u in sel if left[u] <= need[u] * 1e-5]
         r = MethodResult(
             name=name,
@@ -694,6 +797,7 @@ def two_timescale(
                 {
                     "method": name,
                     "slow_set": sel,
+                    "chosen_on_statistics": chosen,
                     "complete": complete,
                     "left_bits": {u: max(left[u], 0.0) for u in sel},
                     "pilot_time_s": t_pilot,

@@ -114,6 +114,7 @@ class Collected:
     fw_in_memcen: list[int] = field(default_factory=list)
     ceiling3: list[float] = field(default_factory=list)  # every UAV uploaded (Town04)
     ceiling5: list[float] = field(default_factory=list)  # every UAV uploaded (Town05)
+    ceiling5_scene: list[float] = field(default_factory=list)  # the same, scene-wide questions
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -375,10 +376,13 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
             methods = TOWN05_METHODS if w == fw else (("MemCen", "pso"),)
             details: list[dict[str, Any]] = []
             res = two_timescale(trial, methods=methods, details=details)
+            for r, d in zip(res, details, strict=True):
+                d["scene_accuracy"] = trial.ask(list(trial.m0) + r.selected, "scene")[0]
             if w == fw:
                 c.table5.append(res)
                 c.table5_details.append(details)
                 c.ceiling5.append(trial.ask(trial.ids)[0])
+                c.ceiling5_scene.append(trial.ask(trial.ids, "scene")[0])
                 if config.diagnose:
                     c.table5_diag.append(_uav_values(trial))
                 fws = {u.id for u in trial.scenario.uavs if u.platform == "fixed_wing"}
@@ -474,7 +478,12 @@ def _checkpoint(out_dir: Path, c: Collected, config: Config, t_all: float) -> No
 
 
 def _town05_trial(env: Env, seed: int, *, fw_frames: int, fw_cap: int) -> Any:
-    """A Town05 trial (3 random UAVs in M0, rescue-map η prior), FW frames capped at fw_cap."""
+    """A Town05 trial (3 random UAVs in M0, rescue-map η prior), FW frames capped at fw_cap.
+
+    Scored on the rescue mission's questions (the paper's η_k = Pr(q ∈ Q_k) is the rescue
+    belief, so the query distribution it models is the rescue targets'); each method's memory
+    is also scored on the scenario's scene-wide questions (``details[...]["scene_accuracy"]``).
+    """
     return run_trial(
         env,
         preset="town05",
@@ -483,7 +492,27 @@ def _town05_trial(env: Env, seed: int, *, fw_frames: int, fw_cap: int) -> Any:
         platform_caps={"fixed_wing": fw_cap} if fw_cap < fw_frames else None,
         m0_size=3,
         eta_prior="rescue",
+        question_set="rescue",
     )
+
+
+def _scene_rows(c: Collected, names: Sequence[str]) -> list[str]:
+    """Table V's memories scored on the scene-wide questions (robustness to the question set)."""
+    rows = [d for d in c.table5_details if d and all("scene_accuracy" in r for r in d)]
+    if not rows:
+        return []
+    out = [
+        "The same completed sets scored on the scenario's scene-wide questions (every object "
+        "a UAV saw, most of them in the urban core that the rescue prior weights least):",
+        "",
+        "| method | QA accuracy, scene-wide questions |",
+        "|---|---|",
+    ]
+    for i, n in enumerate(names):
+        out.append(f"| {n} | {_pct([d[i]['scene_accuracy'] for d in rows if i < len(d)])} |")
+    if c.ceiling5_scene:
+        out += ["", "Every UAV uploaded, scene-wide questions: " + _pct(c.ceiling5_scene)]
+    return [*out, ""]
 
 
 def _town04_done(c: Collected) -> int:
@@ -743,7 +772,20 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             "factor (each SINR rises, uploads run ahead while the link is good). A snapshot "
             "that cannot carry the set pauses members it cannot serve alone, then each "
             "method's own lowest-priority ones. An upload short of its payload at the end of "
-            "the window is incomplete: not in the memory, not counted in UAVs.",
+            "the window is incomplete: not in the memory, not counted in UAVs. MemCen also "
+            "checks its deadline constraint before the flight: its set is replayed through "
+            "the fast timescale on the per-second gains the planned trajectories predict "
+            "(distance and blockage known, fading at its mean), and members that would not "
+            "finish are dropped (then others added back while all still finish); the "
+            "baselines keep the set their own objective picks.",
+            "",
+            "Questions: the rescue mission's (10 presence with absent-object negatives, 10 "
+            "where, 10 which, 10 when, about the five rescue targets), since the paper's "
+            "η_k = Pr(q ∈ Q_k) is the suburban-rescue belief; the same memories scored on the "
+            "scene-wide questions (every object a UAV saw) follow the table. "
+            "Town: streets span 600 m with the rooftop server at the centre, so links run "
+            "about 90–340 m and P_sum, not P_max, limits how many uploads fit (the paper's "
+            "regime; generator 1.0's 1.04-km town left most suburban links hopeless).",
             "",
             method_table(c.table5, paper=PAPER_TOWN05),
             "",
@@ -771,6 +813,7 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
                 )
             tp = [d[0]["pilot_time_s"] for d in c.table5_details if d]
             md += ["", f"T_Pilot: {_ms(tp, '{:.1f}')} s before the 200-s window.", ""]
+            md += _scene_rows(c, names)
         if c.table5_diag:
             md += _table5_diagnosis(c)
         files["table5_png"] = str(
@@ -818,6 +861,7 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
         "fw_in_memcen": c.fw_in_memcen,
         "ceiling3": c.ceiling3,
         "ceiling5": c.ceiling5,
+        "ceiling5_scene": c.ceiling5_scene,
         "receivers": [
             {rx: {str(t): v for t, v in d.items()} for rx, d in run.items()} for run in c.receivers
         ],
@@ -854,6 +898,7 @@ def load(path: Path) -> tuple[Collected, dict[str, Any]]:
         fw_in_memcen=raw.get("fw_in_memcen", []),
         ceiling3=raw.get("ceiling3", []),
         ceiling5=raw.get("ceiling5", []),
+        ceiling5_scene=raw.get("ceiling5_scene", []),
         timings=raw.get("timings_s", {}),
     )
     return c, raw.get("config", {})
@@ -880,6 +925,7 @@ def merge(out_dir: Path, paths: Sequence[Path], *, name: str | None = None) -> d
         c.fw_in_memcen += part.fw_in_memcen
         c.ceiling3 += part.ceiling3
         c.ceiling5 += part.ceiling5
+        c.ceiling5_scene += part.ceiling5_scene
         for k, v in part.timings.items():
             if k in ("town04", "town05", "total"):
                 c.timings[k] = c.timings.get(k, 0.0) + float(v)

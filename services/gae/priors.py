@@ -87,6 +87,38 @@ def belief_map_prior(
     return normalise(mass, field="belief_map")
 
 
+def footprint_points(boxes_m: np.ndarray, *, spacing_m: float = 4.0) -> np.ndarray:
+    """Points along each building's footprint outline, for the belief maps below.
+
+    The maps measure "distance to the nearest building"; measured to building *centres*, a
+    street in a dense core of 40-m blocks looks as open as a suburban lawn (both ~20 m from a
+    centre). Sampling the outlines makes it the distance to the nearest wall. ``boxes_m`` is
+    (n, ≥4) with columns x_min, y_min, x_max, y_max; returns (m, 2).
+    """
+    b = np.asarray(boxes_m, dtype=np.float64).reshape(
+        -1, np.shape(boxes_m)[-1] if len(np.shape(boxes_m)) else 4
+    )
+    if b.shape[0] == 0:
+        return np.zeros((0, 2))
+    if b.shape[1] < 4 or not np.all(np.isfinite(b[:, :4])) or spacing_m <= 0:
+        raise InvalidInput("building boxes must be finite (x_min, y_min, x_max, y_max) rows")
+    out = []
+    for x0, y0, x1, y1 in b[:, :4]:
+        nx = max(int(np.ceil(abs(x1 - x0) / spacing_m)), 1)
+        ny = max(int(np.ceil(abs(y1 - y0) / spacing_m)), 1)
+        xs = np.linspace(x0, x1, nx + 1)
+        ys = np.linspace(y0, y1, ny + 1)
+        out += [
+            np.column_stack([xs, np.full_like(xs, y0)]),
+            np.column_stack([xs, np.full_like(xs, y1)]),
+        ]
+        out += [
+            np.column_stack([np.full_like(ys, x0), ys]),
+            np.column_stack([np.full_like(ys, x1), ys]),
+        ]
+    return np.unique(np.concatenate(out), axis=0)
+
+
 def rescue_belief_map(
     buildings_xy_m: np.ndarray,
     *,

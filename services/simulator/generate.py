@@ -54,6 +54,7 @@ from services.simulator.scenario import (
 
 PRESETS = ("town04", "gae5", "town05", "campus")
 TOWN05_BLOCKAGE_TARGET = 0.409
+TOWN05_FW_LOITER_M = 220.0  # suburban fixed-wing loiter centres, midway out in the suburbs
 MAX_UAVS = 100
 
 Progress = Callable[[str, int, int], None]
@@ -155,7 +156,7 @@ def _town05_fleet(
     )
     xy = graph.xy()
     core_nodes = np.max(np.abs(xy), axis=1) <= worlds.TOWN05_CORE_M + 1
-    sub_nodes = np.max(np.abs(xy), axis=1) >= worlds.TOWN05_CORE_M + 60
+    sub_nodes = np.max(np.abs(xy), axis=1) >= worlds.TOWN05_RING_M - 1
     sub_edges = _spread_edges(rng, graph, k, sub_nodes)
     core_edges = _spread_edges(rng, graph, k, core_nodes)
     out = []
@@ -176,12 +177,12 @@ def _town05_fleet(
                 "urban" if urban else "suburban",
             )
             if urban:
-                center = rng.uniform(-60.0, 60.0, 2)
-                radius = float(rng.uniform(110.0, 140.0))
+                center = rng.uniform(-25.0, 25.0, 2)
+                radius = float(rng.uniform(55.0, 75.0))
             else:
                 bearing = float(rng.uniform(0, 2 * math.pi))
-                center = 390.0 * np.array([math.cos(bearing), math.sin(bearing)])
-                radius = float(rng.uniform(100.0, 130.0))
+                center = TOWN05_FW_LOITER_M * np.array([math.cos(bearing), math.sin(bearing)])
+                radius = float(rng.uniform(55.0, 70.0))
             m.route = loiter_route(rng, center, radius, speed * duration)
         else:
             fps, n = 5.0, frames_mr

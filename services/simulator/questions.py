@@ -9,6 +9,7 @@ that occur once in the scene, so each expected answer is unambiguous.
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
 
@@ -213,3 +214,31 @@ def check_answerable(
         ):
             problems.append(f"{q.id}: time windows differ from the observations")
     return problems
+
+
+def mission_questions(
+    scenario: Any, labels: tuple[str, ...], *, seed: int, counts: dict[str, int] | None = None
+) -> list[Question]:
+    """A question set about one mission's objects only (e.g. Town05's rescue targets).
+
+    The paper's query prior is η_k = Pr(q ∈ Q_k): the mission decides which questions come.
+    Town05's η is the suburban-rescue belief, so its Table V is asked about the rescue targets
+    (the scene-wide set would be mostly about the urban core, which that prior weights least).
+    Same types and counts as the scenario's own set unless ``counts`` is given; negatives
+    reuse the scenario's absent labels, which are already checked against look-alikes.
+    """
+    own = list(scenario.questions)
+    if counts is None:
+        counts = defaultdict(int)
+        for q in own:
+            counts[q.type] += 1
+    absent = tuple(dict.fromkeys(q.label for q in own if q.object_id is None))
+    rng = np.random.default_rng([int(seed), 0x5E5C])
+    return make_questions(
+        rng,
+        scenario.objects,
+        scenario.observations,
+        counts=dict(counts),
+        absent_labels=absent,
+        focus_labels=tuple(labels),
+    )

@@ -33,7 +33,7 @@ import numpy as np
 from services.errors import InvalidInput, NotFound
 
 FORMAT_VERSION = 1
-GENERATOR_VERSION = "laqa-sim 1.0"
+GENERATOR_VERSION = "laqa-sim 1.1"  # 1.1: Town05 streets span 600 m (1.0: 1.04 km)
 
 MANIFEST = "manifest.json"
 WORLD = "world.json"

@@ -176,7 +176,18 @@ def town04(rng: np.random.Generator) -> tuple[World, RoadGraph]:
     return World([-600.0, -600.0, 600.0, 600.0], g.to_roads(), buildings, areas), g
 
 
-TOWN05_CORE_M = 200.0
+TOWN05_CORE_M = 100.0
+"""Half-width of the dense core (a 50-m street grid)."""
+TOWN05_SUBURB_STEP_M = 50.0
+"""Spacing of the suburban street grid around the core."""
+TOWN05_SUBURB_M = 300.0
+"""Half-width of the suburbs: the streets span 600 m, about CARLA's Town05 inside its ring
+highway, so links to the central rooftop server run about 90–340 m. At the paper's budgets
+(P_max = 0.1 W, σ² = −100 dBm, N = 256) a multirotor's 2.3-Gbit memory then fits in the 200-s
+flight even behind a building, and the paper's regime follows: P_sum, not P_max, decides how
+many uploads fit (a 1.1-km town, generator 1.0, left most suburban links hopeless)."""
+TOWN05_RING_M = TOWN05_CORE_M + TOWN05_SUBURB_STEP_M
+"""First suburban ring: houses and suburban routes start here."""
 
 
 def town05(rng: np.random.Generator, core_height_scale: float = 1.0) -> tuple[World, RoadGraph]:
@@ -186,29 +197,30 @@ def town05(rng: np.random.Generator, core_height_scale: float = 1.0) -> tuple[Wo
     the UAV-server links reach the paper's blockage ratio (40.9 %).
     """
     g = RoadGraph()
-    core = [float(v) for v in np.arange(-TOWN05_CORE_M, TOWN05_CORE_M + 1, 50.0)]
+    core_m, ring = TOWN05_CORE_M, TOWN05_RING_M
+    core = [float(v) for v in np.arange(-core_m, core_m + 1, 50.0)]
     _grid(g, core, "street", 10.0)
-    sub = [float(v) for v in np.arange(-520.0, 521.0, 80.0)]
+    sub = [float(v) for v in np.arange(-TOWN05_SUBURB_M, TOWN05_SUBURB_M + 1, TOWN05_SUBURB_STEP_M)]
     # suburban streets: full lines outside the core, stopping at the core's edge
     for c in sub:
         for pts in (
-            [(c, y) for y in sub if y <= -TOWN05_CORE_M or abs(c) > TOWN05_CORE_M],
-            [(c, y) for y in sub if y >= TOWN05_CORE_M or abs(c) > TOWN05_CORE_M],
-            [(x, c) for x in sub if x <= -TOWN05_CORE_M or abs(c) > TOWN05_CORE_M],
-            [(x, c) for x in sub if x >= TOWN05_CORE_M or abs(c) > TOWN05_CORE_M],
+            [(c, y) for y in sub if y <= -core_m or abs(c) > core_m],
+            [(c, y) for y in sub if y >= core_m or abs(c) > core_m],
+            [(x, c) for x in sub if x <= -core_m or abs(c) > core_m],
+            [(x, c) for x in sub if x >= core_m or abs(c) > core_m],
         ):
             if len(pts) >= 2:
                 g.add_line(pts, "street", 8.0)
-    # join core edges to the nearest suburban lines
+    # join core edges to the first suburban ring
     for c in core[::2]:
-        g.add_line([(c, TOWN05_CORE_M), (c, 280.0)], "street", 10.0)
-        g.add_line([(c, -TOWN05_CORE_M), (c, -280.0)], "street", 10.0)
-        g.add_line([(TOWN05_CORE_M, c), (280.0, c)], "street", 10.0)
-        g.add_line([(-TOWN05_CORE_M, c), (-280.0, c)], "street", 10.0)
-    for x in (-280.0, 280.0):
+        g.add_line([(c, core_m), (c, ring)], "street", 10.0)
+        g.add_line([(c, -core_m), (c, -ring)], "street", 10.0)
+        g.add_line([(core_m, c), (ring, c)], "street", 10.0)
+        g.add_line([(-core_m, c), (-ring, c)], "street", 10.0)
+    for x in (-ring, ring):
         g.add_line([(x, y) for y in core[::2]], "street", 8.0)
         g.add_line([(y, x) for y in core[::2]], "street", 8.0)
-    plaza = (int(rng.integers(2, 6)), int(rng.integers(2, 6)))
+    plaza = (int(rng.integers(1, len(core) - 2)), int(rng.integers(1, len(core) - 2)))
     core_b = _fill_blocks(
         rng, core, None, 5.0, (22.0, 60.0), (1, 2), 2.0, skip={plaza}, fill_fraction=(0.7, 0.95)
     )
@@ -219,10 +231,7 @@ def town05(rng: np.random.Generator, core_height_scale: float = 1.0) -> tuple[Wo
     for i in range(len(sub) - 1):
         for j in range(len(sub) - 1):
             cx0, cx1, cy0, cy1 = sub[i], sub[i + 1], sub[j], sub[j + 1]
-            if (
-                max(abs(cx0), abs(cx1)) <= TOWN05_CORE_M + 80
-                and max(abs(cy0), abs(cy1)) <= TOWN05_CORE_M + 80
-            ):
+            if max(abs(cx0), abs(cx1)) <= ring and max(abs(cy0), abs(cy1)) <= ring:
                 continue
             if rng.random() < 0.18:
                 parks.append(OpenArea("park", cx0 + 6, cy0 + 6, cx1 - 6, cy1 - 6))
@@ -247,7 +256,8 @@ def town05(rng: np.random.Generator, core_height_scale: float = 1.0) -> tuple[Wo
         ),
         *parks,
     ]
-    return World([-560.0, -560.0, 560.0, 560.0], g.to_roads(), core_b + houses, areas), g
+    edge = TOWN05_SUBURB_M + 40.0
+    return World([-edge, -edge, edge, edge], g.to_roads(), core_b + houses, areas), g
 
 
 def campus(rng: np.random.Generator) -> tuple[World, RoadGraph]:

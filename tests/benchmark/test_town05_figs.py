@@ -12,16 +12,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from services.allocation.schedule import rates_bps as _rates_bps
+from services.allocation.schedule import spend_budget as _spend_budget
 from services.benchmark.e2e import (
     Trial,
-    _rates_bps,
-    _spend_budget,
+    deliverable_set,
     mean_path_gain,
     mission_window_s,
     mu_region,
+    planned_gains,
     rate_equivalent_path_gain,
     receiver_sweep,
     two_timescale,
+    upload_window,
 )
 from services.benchmark.tables import TOWN05_METHODS
 from tests.benchmark.trials import synthetic_trial
@@ -87,7 +90,60 @@ def test_upload_window_is_the_200_s_flight_and_pilots_come_before_it(town05: Tri
             town05, solver="pso", gains=stats, deadline_s=tp + 200.0, pilot_time_s=tp
         )
     )
-    assert sorted(d["slow_set"]) == sorted(set(dec.selected) & set(dec.delivered))
+    assert sorted(d["chosen_on_statistics"]) == sorted(set(dec.selected) & set(dec.delivered))
+    # MemCen's planned-channel check then keeps a set that finishes: every member completes
+    assert d["slow_set"] and sorted(d["complete"]) == sorted(d["slow_set"])
+
+
+def test_planned_gains_predict_the_realised_snapshots(town05: Trial) -> None:
+    # distance and blockage are known before flight; with N = 256 the fading hardens, so the
+    # predicted MRC gain N·g_k(t) is within a few per cent of each realised ‖h_k(t)‖²
+    planned = planned_gains(town05)
+    series = np.asarray(town05.scenario.channels.h_series)
+    assert len(planned) == series.shape[0]
+    real = np.sum(np.abs(series) ** 2, axis=2)  # (S, K)
+    pred = np.array([np.diag(g) for g in planned])
+    ratio = real / pred
+    assert abs(float(np.median(ratio)) - 1.0) < 0.02 and float(np.max(np.abs(ratio - 1))) < 0.5
+    # blocked seconds are predicted 20 dB down: the prediction follows the blockage
+    blk = np.asarray(town05.scenario.channels.blocked_series)
+    i = int(np.argmax(blk.any(axis=0) & ~blk.all(axis=0)))  # a link blocked part of the time
+    on, off = pred[blk[:, i], i], pred[~blk[:, i], i]
+    assert on.max() < off.min()
+
+
+def test_planned_check_drops_what_would_miss_the_deadline(town05: Trial, monkeypatch) -> None:
+    import services.benchmark.e2e as e2e
+
+    def run() -> dict:
+        details: list[dict] = []
+        (r,) = two_timescale(town05, methods=(("MemCen", "pso"),), with_qa=False, details=details)
+        return {"r": r, **details[0]}
+
+    checked = run()
+    monkeypatch.setattr(e2e, "PLANNED_CHECK_SOLVERS", frozenset())
+    unchecked = run()
+    # without the check, a statistics-only set loses uploads in flight on this seed
+    assert set(unchecked["slow_set"]) - set(unchecked["complete"])
+    assert set(checked["complete"]) == set(checked["slow_set"])
+    value = {u: town05.eta[u] * town05.qoms[u] for u in town05.ids}
+    assert sum(value[u] for u in checked["complete"]) >= sum(
+        value[u] for u in unchecked["complete"]
+    )
+    assert checked["r"].feasible or checked["r"].selected  # a usable decision either way
+
+
+def test_deliverable_set_adds_back_what_still_fits(town05: Trial) -> None:
+    ch = town05.scenario.channels
+    times = np.asarray(ch.times_s, dtype=float)
+    need = {u: town05.payload_bits[u] - town05.pilot_bits[u] for u in town05.ids}
+    prio = {u: town05.eta[u] * town05.qoms[u] for u in town05.ids}
+    planned = planned_gains(town05)
+    kw = dict(times=times, window_s=200.0, need=need, priority=prio, noise_power_w=1e-13)
+    kept = deliverable_set(town05, [], planned, **kw)  # start empty: only add-backs
+    assert kept and all(prio[u] > 0 for u in kept)
+    left, _ = upload_window(town05, kept, planned, **kw)
+    assert all(left[u] <= need[u] * 1e-5 for u in kept)
 
 
 def test_rate_statistic_is_below_the_mean_gain_exactly_on_blocked_links(town05: Trial) -> None:
@@ -188,7 +244,14 @@ def test_town05_run_writes_its_own_files_and_reads_old_region_format(tmp_path: P
     c = Collected()
     c.table5 = [[mr(n, 0.5 + 0.01 * i) for i, (n, _) in enumerate(TOWN05_METHODS)]]
     c.table5_details = [
-        [{"slow_set": ["uav-04", "uav-05"], "complete": ["uav-04"], "pilot_time_s": 60.0}]
+        [
+            {
+                "slow_set": ["uav-04", "uav-05"],
+                "complete": ["uav-04"],
+                "pilot_time_s": 60.0,
+                "scene_accuracy": 0.75,
+            }
+        ]
         * len(TOWN05_METHODS)
     ]
     c.table5_diag = [
@@ -209,7 +272,7 @@ def test_town05_run_writes_its_own_files_and_reads_old_region_format(tmp_path: P
             },
         }
     ]
-    c.fw_in_memcen, c.ceiling5 = [1], [0.9]
+    c.fw_in_memcen, c.ceiling5, c.ceiling5_scene = [1], [0.9], [0.85]
     cfg = Config(seeds=1, town05_seeds=1, tables=("V",))
     out = write(tmp_path, c, cfg)
     assert (tmp_path / "e2e_tables_town05.md").exists()
@@ -218,6 +281,8 @@ def test_town05_run_writes_its_own_files_and_reads_old_region_format(tmp_path: P
     md = out["markdown"]
     assert "T − T_Pilot = 200 s" in md and "uav-05" not in md  # ids shortened in the diagnosis
     assert "✗05" in md and "ρ" in md
+    # the same memories scored on the scene-wide questions, with their ceiling
+    assert "| MemCen | 75.0 ± 0.0 % |" in md and "scene-wide questions: 85.0" in md
     # an old results file (region = list of per-μ points) still loads and merges
     raw = json.loads((tmp_path / "e2e_tables_town05.json").read_text())
     raw["region"] = [[{"mu": 0.0, "qa_accuracy": 0.5, "sum_rate_bps": 1e7, "uavs": 2}]]
@@ -227,3 +292,4 @@ def test_town05_run_writes_its_own_files_and_reads_old_region_format(tmp_path: P
     assert got.region[0]["points"][0]["uavs"] == 2
     merged = merge(tmp_path / "m", [tmp_path / "e2e_tables_town05.json"], name="merged")
     assert (tmp_path / "m" / "merged.md").exists() and "Table V" in merged["markdown"]
+    assert "scene-wide questions: 85.0" in merged["markdown"]

@@ -211,3 +211,37 @@ def test_invalid_runs_are_retried_counted_and_never_scored() -> None:
     no_evidence = AgentResult(type="yes_no", answer="Yes", yes_no=True, rounds=1)
     rec = answer_one(q, lambda _text: no_evidence)
     assert (rec.answered, rec.correct) == (False, False)  # no guessing without evidence
+
+
+def test_footprint_points_measure_distance_to_walls_not_centres() -> None:
+    # two 40-m blocks either side of a 10-m street, and one lone 5-m house on open ground
+    boxes = np.array(
+        [[0.0, 0.0, 40.0, 40.0], [50.0, 0.0, 90.0, 40.0], [300.0, 300.0, 305.0, 305.0]]
+    )
+    pts = priors.footprint_points(boxes, spacing_m=2.0)
+    assert pts.shape[1] == 2 and len(pts) == len(np.unique(pts, axis=0))
+    # every outline point lies on some box edge
+    on_edge = [
+        any(
+            (x0 <= px <= x1 and py in (y0, y1)) or (y0 <= py <= y1 and px in (x0, x1))
+            for x0, y0, x1, y1 in boxes
+        )
+        for px, py in pts
+    ]
+    assert all(on_edge)
+    extent = (-100.0, 500.0, -100.0, 500.0)
+    walls = priors.rescue_belief_map(pts, extent_m=extent, shape=(120, 120))
+    centres = np.column_stack([(boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2])
+    by_centre = priors.rescue_belief_map(centres, extent_m=extent, shape=(120, 120))
+
+    def cell(x: float, y: float) -> tuple[int, int]:
+        return int((y + 100) / 5), int((x + 100) / 5)
+
+    street, lawn = cell(45.0, 20.0), cell(320.0, 302.0)  # mid-street / 15 m from the house
+    # by centres the street (20 m from two centres) looks as open as the lawn; by walls it
+    # is 5 m from a wall and far less open than the lawn, which is 15 m from one
+    assert by_centre[street] >= 0.9 * by_centre[lawn]
+    assert walls[street] < 0.5 * walls[lawn]
+    assert priors.footprint_points(np.zeros((0, 4))).shape == (0, 2)
+    with pytest.raises(InvalidInput):
+        priors.footprint_points(np.array([[0.0, 0.0, math.nan, 1.0]]))

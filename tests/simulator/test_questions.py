@@ -66,3 +66,26 @@ def test_gae5_abnormal_objects_per_uav():
     for k in range(1, 5):
         assert seen[f"uav-{k + 1:02d}"] >= k  # its own k objects (others may overlap)
     assert all(q.label in {o.label for o in abnormal} for q in sc.questions if q.object_id)
+
+
+def test_town05_mission_questions_ask_about_the_rescue_targets_only():
+    from services.simulator.classes import RESCUE_LABELS
+    from services.simulator.questions import mission_questions
+
+    sc = generate_scenario("town05", seed=4, frames_per_uav=400, n_antennas=4)
+    qs = mission_questions(sc, RESCUE_LABELS, seed=4)
+    assert Counter(q.type for q in qs) == Counter(q.type for q in sc.questions)
+    pos = [q for q in qs if q.object_id is not None]
+    targets = {o.id for o in sc.objects if o.target}
+    assert pos and {q.object_id for q in pos} <= targets
+    assert {q.label for q in pos} <= set(RESCUE_LABELS)
+    # negatives reuse the scene set's absent labels (already checked against look-alikes)
+    scene_absent = {q.label for q in sc.questions if q.object_id is None}
+    assert {q.label for q in qs if q.object_id is None} <= scene_absent
+    assert check_answerable(qs, sc.objects, sc.observations) == []
+    # seeded: the same set twice, another seed another draw
+    again = mission_questions(sc, RESCUE_LABELS, seed=4)
+    assert [q.question for q in again] == [q.question for q in qs]
+    assert [q.question for q in mission_questions(sc, RESCUE_LABELS, seed=5)] != [
+        q.question for q in qs
+    ]

@@ -1,0 +1,125 @@
+"""The fast time scale (services.allocation.schedule): one snapshot's powers, a replayed
+window, and the planned-channel selection check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.allocation.schedule import (
+    deliverable_subset,
+    finished,
+    rates_bps,
+    replay_window,
+    snapshot_powers,
+    spend_budget,
+)
+from services.allocation.schemas import PowerRequest
+from services.allocation.service import allocate_power
+
+B, NOISE, PMAX, PSUM = 1e7, 1e-13, 0.1, 0.3
+RADIO = dict(bandwidth_hz=B, noise_power_w=NOISE, p_max_w=PMAX, p_sum_w=PSUM)
+
+
+def _gains(rng: np.random.Generator, k: int, n: int = 64) -> np.ndarray:
+    g = rng.uniform(1e-13, 1e-11, k)
+    out = np.tile(g[None, :], (k, 1)) * rng.uniform(0.5, 1.5, (k, k))
+    np.fill_diagonal(out, n * g)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_snapshot_powers_are_the_power_endpoints_minimal_powers(seed: int) -> None:
+    # differential: the array rule equals /allocate/power (mode "min") on the same step,
+    # including which members pause when the step cannot carry them all
+    rng = np.random.default_rng(seed)
+    k = 6
+    g = _gains(rng, k)
+    left = rng.uniform(0.2e9, 3e9, k)
+    remaining = float(rng.uniform(20, 200))
+    active = rng.random(k) < 0.8
+    active[0] = True
+    prio = rng.uniform(0, 1, k)
+    ids = [f"u{i}" for i in range(k)]
+    body = {
+        "uavs": [
+            {
+                "id": u,
+                "qom": float(prio[i]) + 1e-12,
+                "eta": 1.0,
+                "payload_bits": 1e3 + float(left[i]),
+                "pilot_bits": 1e3,
+            }
+            for i, u in enumerate(ids)
+        ],
+        "channel": {"gains": g.tolist()},
+        "bandwidth_hz": B,
+        "noise_power_w": NOISE,
+        "deadline_s": 1000.0,
+        "pilot_time_s": 1000.0 - remaining,
+        "p_max_w": PMAX,
+        "p_sum_w": PSUM,
+        "solver": "pso",
+    }
+    ref = allocate_power(
+        PowerRequest(**body, selected=[u for u, a in zip(ids, active, strict=True) if a])
+    )
+    want = np.array([ref.power_w[u] for u in ids])
+    got = snapshot_powers(g, left, remaining, active, prio, policy="jit", **RADIO)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-15)
+    eager = snapshot_powers(g, left, remaining, active, prio, policy="eager", **RADIO)
+    np.testing.assert_allclose(eager, spend_budget(want, PMAX, PSUM), rtol=1e-9, atol=1e-15)
+    assert np.all(got[~active] == 0)
+
+
+def test_replay_integrates_rates_and_stops_finished_uploads() -> None:
+    rng = np.random.default_rng(3)
+    g = _gains(rng, 3)
+    series = [g] * 10
+    times = np.arange(10.0)
+    need = np.array([5e7, 2e8, 1e8])
+    left, sums = replay_window(
+        series, times, 10.0, np.array([True, True, False]), need, np.ones(3), **RADIO
+    )
+    done = finished(left, need)
+    assert done[0] and done[1] and not done[2]  # the unselected one never uploads
+    assert left[2] == need[2]
+    assert len(sums) >= 1 and all(s > 0 for s in sums)
+    # the first member finishes early and stops: later steps carry only the second
+    p0 = snapshot_powers(g, need, 10.0, np.array([True, True, False]), np.ones(3), **RADIO)
+    assert sums[0] == pytest.approx(float(rates_bps(g, p0, B, NOISE).sum()))
+    with pytest.raises(ValueError):
+        replay_window(series, times, 10.0, np.ones(3, bool), need, np.ones(3), policy="x", **RADIO)
+
+
+def test_deliverable_subset_drops_the_upload_a_late_blockage_would_cut_short() -> None:
+    # UAV 0 has a good link for the first half of a 100-s window, then a 20-dB blockage;
+    # UAV 1 and 2 are steady. On its mean gain UAV 0 could carry 6.6 Gbit, more than its
+    # 5 Gbit, but over the real window at most 3.8 + 0.8 Gbit: selected on the statistic, it
+    # misses the deadline.
+    k, n = 3, 64
+    g_good = np.array([3e-12, 1e-12, 1e-12])
+    times = np.arange(100.0)
+    series = []
+    for t in times:
+        gk = g_good * np.array([1.0 if t < 50 else 0.01, 1.0, 1.0])
+        m = np.tile(gk[None, :], (k, 1))
+        np.fill_diagonal(m, n * gk)
+        series.append(m)
+    need = np.array([5.0e9, 1.0e9, 1.0e9])
+    value = np.array([0.5, 0.4, 0.3])
+    everyone = np.ones(k, dtype=bool)
+    left, _ = replay_window(series, times, 100.0, everyone, need, value, **RADIO)
+    assert not finished(left, need)[0]  # selected on statistics, UAV 0 runs late
+    keep = deliverable_subset(series, times, 100.0, everyone, need, value, value, **RADIO)
+    assert keep.tolist() == [False, True, True]
+    left, _ = replay_window(series, times, 100.0, keep, need, value, **RADIO)
+    assert finished(left, need)[keep].all()
+    # starting from nothing it adds back, best value first, whatever still finishes
+    add = deliverable_subset(series, times, 100.0, np.zeros(k, bool), need, value, value, **RADIO)
+    assert add.tolist() == [False, True, True]
+    # zero-value UAVs are never added
+    none = deliverable_subset(
+        series, times, 100.0, np.zeros(k, bool), need, np.zeros(k), value, **RADIO
+    )
+    assert not none.any()
