@@ -180,8 +180,10 @@ def deliverable_subset(
     of the flight from a steady one, and an upload that misses the deadline only takes power
     from the others. Payloads are padded by ``margin`` for the fading the prediction leaves
     out. While some member would not finish, drop the member whose removal keeps the most
-    ``value`` of finished uploads (ties: fewest missing bits); then add each left-out UAV with
-    positive value, best first, if everyone still finishes.
+    ``value`` of finished uploads; on a tie the least valuable member goes (a zero-value upload
+    that only takes power first, not the valuable late one whose removal merely hides its
+    missing bits), then the one leaving the fewest missing bits. Then add each left-out UAV
+    with positive value, best first, if everyone still finishes.
     """
     val = np.asarray(value, dtype=float)
     padded = np.asarray(need_bits, dtype=float) * (1.0 + margin)
@@ -207,16 +209,17 @@ def deliverable_subset(
     members = np.asarray(selected, dtype=bool).copy()
     _, _, late = replay(members)
     while late.any():
-        best: tuple[float, float, FloatArray, int] | None = None
+        best: tuple[tuple[float, float, float], FloatArray, int] | None = None
         for i in np.flatnonzero(members):
             trial = members.copy()
             trial[i] = False
             done, missing, lt = replay(trial)
-            if best is None or (done, -missing) > (best[0], -best[1]):
-                best = (done, missing, lt, int(i))
+            key = (done, -float(val[i]), -missing)
+            if best is None or key > best[0]:
+                best = (key, lt, int(i))
         assert best is not None  # members is non-empty while some member is late
-        members[best[3]] = False
-        late = best[2]
+        members[best[2]] = False
+        late = best[1]
     for i in np.argsort(-val, kind="stable"):
         if members[i] or val[i] <= 0:
             continue
