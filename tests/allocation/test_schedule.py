@@ -123,3 +123,36 @@ def test_deliverable_subset_drops_the_upload_a_late_blockage_would_cut_short() -
         series, times, 100.0, np.zeros(k, bool), need, np.zeros(k), value, **RADIO
     )
     assert not none.any()
+
+
+def test_a_tie_drops_a_zero_value_upload_before_the_valuable_late_one() -> None:
+    # found by search: UAV 2 (value 0.5) is blocked from t = 21 s and falls behind. No single
+    # drop lets it finish, so every first drop keeps the same finished value; ranking those
+    # ties by missing bits dropped UAV 2 itself (its own missing bits vanish with it) and ended
+    # at value 0.3. Dropping the least valuable member first keeps UAV 2: value 0.5.
+    k, n = 4, 64
+    times = np.arange(0.0, 40.0, 4.0)
+    base = np.array(
+        [
+            9.842169290807173e-13,
+            1.7243548562453497e-12,
+            2.354663708626181e-12,
+            2.0138548688606246e-12,
+        ]
+    )
+    blk_from = np.array(
+        [8.16689719116706, 1.8307879568943175, 20.92661764370483, 8.056473624716297]
+    )
+    blk_to = np.array([25.9358149144871, 2.9955994033988587, 45.17087079911495, 19.361753548151533])
+    series = []
+    for t in times:
+        gk = base * np.where((t >= blk_from) & (t < blk_to), 0.01, 1.0)
+        series.append(np.diag(n * gk))
+    need = np.array([833464857.2964752, 1425522158.1240208, 1847856694.1366572, 656188890.9220284])
+    value = np.array([0.0, 0.0, 0.5, 0.3])
+    radio = dict(RADIO, p_sum_w=0.15)
+    keep = deliverable_subset(series, times, 40.0, np.ones(k, bool), need, value, value, **radio)
+    assert keep[2] and float(value[keep].sum()) == pytest.approx(0.5)
+    pad = need * 1.05
+    left, _ = replay_window(series, times, 40.0, keep, pad, value, **radio)
+    assert finished(left, pad)[keep].all()
