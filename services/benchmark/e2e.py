@@ -575,7 +575,9 @@ def mission_window_s(trial: Trial) -> float:
     return float(times[-1] + step)
 
 
-PLANNED_CHECK_SOLVERS = frozenset({"pso", "exact", "l2m", "relax_round", "waterfilling"})
+PLANNED_CHECK_SOLVERS = frozenset(
+    {"pso", "exact", "l2m", "dqn", "relax_round", "waterfilling", "tradeoff"}
+)
 """MemCen solvers: their slow-timescale set is checked on the planned trajectory's channel."""
 
 

@@ -95,12 +95,10 @@ def footprint_points(boxes_m: np.ndarray, *, spacing_m: float = 4.0) -> np.ndarr
     centre). Sampling the outlines makes it the distance to the nearest wall. ``boxes_m`` is
     (n, ≥4) with columns x_min, y_min, x_max, y_max; returns (m, 2).
     """
-    b = np.asarray(boxes_m, dtype=np.float64).reshape(
-        -1, np.shape(boxes_m)[-1] if len(np.shape(boxes_m)) else 4
-    )
-    if b.shape[0] == 0:
+    b = np.atleast_2d(np.asarray(boxes_m, dtype=np.float64))
+    if b.size == 0:
         return np.zeros((0, 2))
-    if b.shape[1] < 4 or not np.all(np.isfinite(b[:, :4])) or spacing_m <= 0:
+    if b.ndim != 2 or b.shape[1] < 4 or not np.all(np.isfinite(b[:, :4])) or spacing_m <= 0:
         raise InvalidInput("building boxes must be finite (x_min, y_min, x_max, y_max) rows")
     out = []
     for x0, y0, x1, y1 in b[:, :4]:

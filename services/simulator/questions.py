@@ -9,11 +9,10 @@ that occur once in the scene, so each expected answer is unambiguous.
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Any
 
 import numpy as np
 
-from services.simulator.scenario import Observation, Question, SceneObject
+from services.simulator.scenario import Observation, Question, Scenario, SceneObject
 
 QUESTION_TYPES = ("yes_no", "where", "which", "when")
 
@@ -217,7 +216,11 @@ def check_answerable(
 
 
 def mission_questions(
-    scenario: Any, labels: tuple[str, ...], *, seed: int, counts: dict[str, int] | None = None
+    scenario: Scenario,
+    labels: tuple[str, ...],
+    *,
+    seed: int,
+    counts: dict[str, int] | None = None,
 ) -> list[Question]:
     """A question set about one mission's objects only (e.g. Town05's rescue targets).
 

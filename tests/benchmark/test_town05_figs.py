@@ -296,3 +296,11 @@ def test_town05_run_writes_its_own_files_and_reads_old_region_format(tmp_path: P
     merged = merge(tmp_path / "m", [tmp_path / "e2e_tables_town05.json"], name="merged")
     assert (tmp_path / "m" / "merged.md").exists() and "Table V" in merged["markdown"]
     assert "scene-wide questions: 85.0" in merged["markdown"]
+
+
+def test_planned_check_names_real_memcen_solvers() -> None:
+    from services.allocation.solvers import available_solvers
+
+    baselines = {"comcen", "sencen", "faircen", "greedy", "semcom", "remember"}
+    assert set(available_solvers()) >= PLANNED_CHECK_SOLVERS
+    assert not PLANNED_CHECK_SOLVERS & baselines
