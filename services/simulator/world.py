@@ -185,9 +185,11 @@ TOWN05_SUBURB_M = 300.0
 highway, so links to the central rooftop server run about 90–340 m. At the paper's budgets
 (P_max = 0.1 W, σ² = −100 dBm, N = 256) a multirotor's 2.3-Gbit memory then fits in the 200-s
 flight even behind a building, and the paper's regime follows: P_sum, not P_max, decides how
-many uploads fit (a 1.1-km town, generator 1.0, left most suburban links hopeless)."""
+many uploads fit (generator 1.0's 1.04-km town left most suburban links hopeless)."""
 TOWN05_RING_M = TOWN05_CORE_M + TOWN05_SUBURB_STEP_M
-"""First suburban ring: houses and suburban routes start here."""
+"""First suburban ring: houses and suburban routes start here. It must be a line of the
+suburban grid (±TOWN05_SUBURB_M in TOWN05_SUBURB_STEP_M steps), which the core's connectors
+end on."""
 
 
 def town05(rng: np.random.Generator, core_height_scale: float = 1.0) -> tuple[World, RoadGraph]:
