@@ -49,22 +49,74 @@ def min_power(instance: Instance, mask: FloatArray) -> FloatArray | None:
 
     Infeasible means: no non-negative solution, or it exceeds P_max or P_sum.
     """
+    return min_power_for(
+        instance.gains,
+        instance.gamma,
+        mask,
+        noise_power_w=instance.noise_power_w,
+        p_max_w=instance.p_max_w,
+        p_sum_w=instance.p_sum_w,
+    )
+
+
+def min_power_for(
+    gains: FloatArray,
+    gamma: FloatArray,
+    mask: FloatArray,
+    *,
+    noise_power_w: float,
+    p_max_w: float,
+    p_sum_w: float,
+) -> FloatArray | None:
+    """:func:`min_power` on bare arrays: gains (K, K), SINR targets gamma (K,), mask (K,)."""
     mask = np.asarray(mask, dtype=bool)
-    p = np.zeros(instance.k)
+    p = np.zeros(len(mask))
     idx = np.flatnonzero(mask)
     if idx.size == 0:
         return p
     # targets nudged up by 1e-9 so float rounding never leaves a rate a hair below its need
-    gamma = instance.gamma[idx] * (1.0 + TARGET_MARGIN)
-    ps = min_power_subset(instance.gains[np.ix_(idx, idx)], gamma, instance.noise_power_w)
+    ps = min_power_subset(
+        gains[np.ix_(idx, idx)], gamma[idx] * (1.0 + TARGET_MARGIN), noise_power_w
+    )
     if ps is None:
         return None
-    if np.any(ps > instance.p_max_w * (1 + POWER_RTOL)) or ps.sum() > instance.p_sum_w * (
-        1 + POWER_RTOL
-    ):
+    if np.any(ps > p_max_w * (1 + POWER_RTOL)) or ps.sum() > p_sum_w * (1 + POWER_RTOL):
         return None
-    p[idx] = np.minimum(ps, instance.p_max_w)
+    p[idx] = np.minimum(ps, p_max_w)
     return p
+
+
+def min_power_dropping(
+    gains: FloatArray,
+    gamma: FloatArray,
+    mask: FloatArray,
+    weights: FloatArray,
+    *,
+    noise_power_w: float,
+    p_max_w: float,
+    p_sum_w: float,
+) -> tuple[FloatArray, list[int]]:
+    """Minimal powers for what of `mask` fits: (power_w (K,), dropped indices in drop order).
+
+    Members this channel cannot serve even alone go first (dropping by weight alone would
+    empty the whole set when the heaviest member is the blocked one), then the lowest
+    `weights` until the rest fits P_max and P_sum. The rule of ``/allocate/power`` and of the
+    fast timescale (``services.allocation.schedule``).
+    """
+    mask = np.asarray(mask, dtype=bool)
+    h = np.diag(gains)
+    alone = gamma * noise_power_w / h <= min(p_max_w, p_sum_w) * (1 + POWER_RTOL)
+    keep = mask & alone
+    dropped = [int(i) for i in np.flatnonzero(mask & ~alone)]
+    radio = dict(noise_power_w=noise_power_w, p_max_w=p_max_w, p_sum_w=p_sum_w)
+    p = min_power_for(gains, gamma, keep, **radio)
+    while p is None:
+        members = np.flatnonzero(keep)
+        worst = int(members[np.argmin(weights[members])])
+        keep[worst] = False
+        dropped.append(worst)
+        p = min_power_for(gains, gamma, keep, **radio)
+    return p, dropped
 
 
 def is_feasible(instance: Instance, mask: FloatArray) -> bool:

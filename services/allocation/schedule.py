@@ -22,8 +22,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from services.allocation.feasibility import TARGET_MARGIN, min_power_subset
-from services.allocation.problem import POWER_RTOL, FloatArray
+from services.allocation.feasibility import min_power_dropping
+from services.allocation.problem import FloatArray
 
 POLICIES = ("eager", "jit")
 DONE_RTOL = 1e-5
@@ -70,28 +70,21 @@ def snapshot_powers(
     ``active`` (K,) bool are the members still uploading; ``priority`` (K,) orders who pauses
     first when the snapshot cannot carry them all (lowest first, after the hopeless ones).
     """
-    k = len(left_bits)
-    p = np.zeros(k)
-    keep = np.asarray(active, dtype=bool).copy()
+    keep = np.asarray(active, dtype=bool)
     if not keep.any():
-        return p
+        return np.zeros(len(left_bits))
     lam = np.where(keep, np.maximum(left_bits, 0.0), 0.0) / (remaining_s * bandwidth_hz)
     with np.errstate(over="ignore"):
-        gamma = np.expm1(lam * np.log(2.0)) * (1.0 + TARGET_MARGIN)
-    h = np.diag(gains)
-    alone = gamma * noise_power_w / h <= min(p_max_w, p_sum_w) * (1 + POWER_RTOL)
-    keep &= alone
-    while keep.any():
-        idx = np.flatnonzero(keep)
-        ps = min_power_subset(gains[np.ix_(idx, idx)], gamma[idx], noise_power_w)
-        if (
-            ps is not None
-            and not np.any(ps > p_max_w * (1 + POWER_RTOL))
-            and ps.sum() <= p_sum_w * (1 + POWER_RTOL)
-        ):
-            p[idx] = np.minimum(ps, p_max_w)
-            break
-        keep[idx[int(np.argmin(priority[idx]))]] = False
+        gamma = np.expm1(lam * np.log(2.0))
+    p, _ = min_power_dropping(
+        gains,
+        gamma,
+        keep,
+        np.asarray(priority, dtype=float),
+        noise_power_w=noise_power_w,
+        p_max_w=p_max_w,
+        p_sum_w=p_sum_w,
+    )
     if policy == "eager":
         p = spend_budget(p, p_max_w, p_sum_w)
     return p

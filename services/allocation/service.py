@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from services.allocation.channel import effective_gains
-from services.allocation.feasibility import min_power
+from services.allocation.feasibility import min_power_dropping
 from services.allocation.power import max_rate_power
 from services.allocation.problem import Decision, Instance, evaluate, make_decision
 from services.allocation.schemas import (
@@ -202,21 +202,18 @@ def allocate_power(req: PowerRequest, settings: Settings | None = None) -> Alloc
         raise InvalidInput("selected: duplicate UAV ids", details={"field": "selected"})
     mask = np.zeros(instance.k, dtype=bool)
     mask[[index[u] for u in req.selected]] = True
-    # a member this channel cannot serve even alone (a blocked link) goes first: dropping by
-    # weight alone would empty the whole set when the heaviest member is the blocked one
-    from services.allocation.feasibility import single_feasible
-
-    hopeless = mask & ~single_feasible(instance)
-    keep = mask & ~hopeless
-    dropped: list[str] = [instance.ids[i] for i in np.flatnonzero(hopeless)]
-    p = min_power(instance, keep)
-    w = instance.weights
-    while p is None:
-        members = np.flatnonzero(keep)
-        worst = members[np.argmin(w[members])]
-        keep[worst] = False
-        dropped.append(instance.ids[worst])
-        p = min_power(instance, keep)
+    p, drops = min_power_dropping(
+        instance.gains,
+        instance.gamma,
+        mask,
+        instance.weights,
+        noise_power_w=instance.noise_power_w,
+        p_max_w=instance.p_max_w,
+        p_sum_w=instance.p_sum_w,
+    )
+    keep = mask.copy()
+    keep[drops] = False
+    dropped = [instance.ids[i] for i in drops]
     if req.mode == "max":
         p = max_rate_power(instance, keep, deliver=keep, start_power_w=p)
     decision = make_decision(
