@@ -376,9 +376,9 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
             methods = TOWN05_METHODS if w == fw else (("MemCen", "pso"),)
             details: list[dict[str, Any]] = []
             res = two_timescale(trial, methods=methods, details=details)
-            for r, d in zip(res, details, strict=True):
-                d["scene_accuracy"] = trial.ask(list(trial.m0) + r.selected, "scene")[0]
-            if w == fw:
+            if w == fw:  # Table V's rows only: Table VI keeps no details
+                for r, d in zip(res, details, strict=True):
+                    d["scene_accuracy"] = trial.ask(list(trial.m0) + r.selected, "scene")[0]
                 c.table5.append(res)
                 c.table5_details.append(details)
                 c.ceiling5.append(trial.ask(trial.ids)[0])
