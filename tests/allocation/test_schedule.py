@@ -156,3 +156,38 @@ def test_a_tie_drops_a_zero_value_upload_before_the_valuable_late_one() -> None:
     pad = need * 1.05
     left, _ = replay_window(series, times, 40.0, keep, pad, value, **radio)
     assert finished(left, pad)[keep].all()
+
+
+def test_an_overfull_step_pauses_the_lowest_priority_member() -> None:
+    # three steady links that each need ~0.08 W; P_sum = 0.2 W carries two of them
+    k, n = 3, 64
+    g = np.diag(np.full(k, n * 1e-12))
+    gamma_w = 0.08 * n * 1e-12 / NOISE  # SINR each reaches at 0.08 W
+    left = np.full(k, np.log2(1 + gamma_w) * 10.0 * B)  # bits for 10 s at that SINR
+    radio = dict(RADIO, p_sum_w=0.2)
+    for prio in ([0.3, 0.1, 0.2], [0.1, 0.3, 0.2], [0.2, 0.3, 0.1]):
+        p = snapshot_powers(g, left, 10.0, np.ones(k, bool), np.array(prio), policy="jit", **radio)
+        low = int(np.argmin(prio))
+        assert p[low] == 0 and np.all(np.delete(p, low) > 0.07)
+        body = {
+            "uavs": [
+                {
+                    "id": f"u{i}",
+                    "qom": prio[i],
+                    "eta": 1.0,
+                    "payload_bits": 1e3 + left[i],
+                    "pilot_bits": 1e3,
+                }
+                for i in range(k)
+            ],
+            "channel": {"gains": g.tolist()},
+            "bandwidth_hz": B,
+            "noise_power_w": NOISE,
+            "deadline_s": 20.0,
+            "pilot_time_s": 10.0,
+            "p_max_w": PMAX,
+            "p_sum_w": 0.2,
+            "solver": "pso",
+        }
+        ref = allocate_power(PowerRequest(**body, selected=["u0", "u1", "u2"]))
+        assert ref.diagnostics["dropped"] == [f"u{low}"]
