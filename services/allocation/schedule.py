@@ -223,7 +223,97 @@ def deliverable_subset(
     return members
 
 
+def best_deliverable_subset(
+    gains_series: Sequence[FloatArray],
+    times_s: FloatArray,
+    window_s: float,
+    need_bits: FloatArray,
+    value: FloatArray,
+    priority: FloatArray,
+    *,
+    bandwidth_hz: float,
+    noise_power_w: float,
+    p_max_w: float,
+    p_sum_w: float,
+    policy: str = "eager",
+    margin: float = 0.05,
+    incumbent: FloatArray | None = None,
+    max_candidates: int = 14,
+    max_replays: int = 4096,
+) -> FloatArray | None:
+    """The most valuable set (K,) bool whose every upload finishes on this channel.
+
+    Exact over the UAVs with positive ``value`` (a zero-value upload only takes power): sets
+    grow one member at a time from deliverable ones only, since adding a member never helps
+    the others finish (more interference, less of P_sum). Among sets of equal value the one
+    with fewer members, then fewer bits, wins: it leaves the most room for the fading the
+    prediction leaves out. ``incumbent`` (e.g. :func:`deliverable_subset`'s answer) is kept
+    unless a set of strictly higher value exists. Returns None when more than
+    ``max_candidates`` UAVs have value or the search would replay the window more than
+    ``max_replays`` times (a channel where most sets fit; use the repair then). When every UAV
+    with value fits at once, that set is the answer after one replay.
+    """
+    val = np.asarray(value, dtype=float)
+    padded = np.asarray(need_bits, dtype=float) * (1.0 + margin)
+    cand = [int(i) for i in np.argsort(-val, kind="stable") if val[i] > 0]
+    if len(cand) > max_candidates:
+        return None
+    k = len(val)
+    replays = [0]
+
+    def fits(members: tuple[int, ...]) -> bool:
+        replays[0] += 1
+        mask = np.zeros(k, dtype=bool)
+        mask[list(members)] = True
+        left, _ = replay_window(
+            gains_series,
+            times_s,
+            window_s,
+            mask,
+            padded,
+            priority,
+            bandwidth_hz=bandwidth_hz,
+            noise_power_w=noise_power_w,
+            p_max_w=p_max_w,
+            p_sum_w=p_sum_w,
+            policy=policy,
+        )
+        return bool(finished(left, padded)[mask].all())
+
+    def key(members: tuple[int, ...]) -> tuple[float, int, float]:
+        return (float(val[list(members)].sum()), -len(members), -float(padded[list(members)].sum()))
+
+    best: tuple[int, ...] = ()
+    if cand and fits(tuple(cand)):  # everyone with value fits: nothing is worth more
+        best = tuple(cand)
+        level: list[tuple[int, ...]] = []
+    else:
+        level = [(i,) for i in range(len(cand)) if fits((cand[i],))]
+    while level:
+        for pos in level:
+            members = tuple(cand[i] for i in pos)
+            if key(members) > key(best):
+                best = members
+        nxt = []
+        for pos in level:
+            for j in range(pos[-1] + 1, len(cand)):
+                grown = (*pos, j)
+                if replays[0] >= max_replays:
+                    return None
+                if fits(tuple(cand[i] for i in grown)):
+                    nxt.append(grown)
+        level = nxt
+    out = np.zeros(k, dtype=bool)
+    out[list(best)] = True
+    if incumbent is not None:
+        inc = np.asarray(incumbent, dtype=bool)
+        if float(val[inc].sum()) >= float(val[out].sum()) - 1e-12:
+            return inc.copy()
+    return out
+
+
 __all__ = [
+    "best_deliverable_subset",
     "deliverable_subset",
     "finished",
     "rates_bps",

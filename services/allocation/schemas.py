@@ -89,6 +89,57 @@ class ChannelIn(BaseModel):
         return self
 
 
+MAX_PLANNED_SNAPSHOTS = 3600
+"""An hour of 1-s snapshots: the longest planned channel one request may carry."""
+
+
+class PlannedChannel(BaseModel):
+    """The channel the planned trajectories predict over the upload window (paper §V-D).
+
+    One effective-gain matrix per snapshot, snapshot s holding from ``times_s[s]`` to the next
+    (the last to the deadline). Times count from the start of the upload window, the end of
+    the pilot phase. MemCen's set is replayed on it before the flight and only a set whose
+    every upload finishes is kept (``services.allocation.planned``).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    times_s: list[NonNeg] = Field(
+        min_length=1,
+        max_length=MAX_PLANNED_SNAPSHOTS,
+        description="Snapshot start times, strictly increasing, from the end of the pilots.",
+        examples=[[0.0, 1.0, 2.0]],
+    )
+    gains: list[list[list[NonNeg]]] = Field(
+        description="S × K × K predicted effective gains (same layout as channel.gains)."
+    )
+    margin: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = Field(
+        default=0.05, description="Payload padding for the fading the prediction leaves out."
+    )
+    policy: Literal["eager", "jit"] = Field(
+        default="eager",
+        description="Fast-timescale rule replayed: eager spends the leftover budget, jit not.",
+    )
+    search: Literal["repair", "exact"] = Field(
+        default="exact",
+        description=(
+            "repair: trim the solver's set until it finishes, then add back what fits; "
+            "exact: the most valuable set that finishes, over up to 14 UAVs with value and "
+            "4096 replays of the window (else the repair stands; the report says which)."
+        ),
+    )
+
+    @model_validator(mode="after")
+    def _shapes(self) -> PlannedChannel:
+        if len(self.gains) != len(self.times_s):
+            raise ValueError(
+                f"gains has {len(self.gains)} snapshots for {len(self.times_s)} times_s"
+            )
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
+            raise ValueError("times_s must be strictly increasing")
+        return self
+
+
 def _first_non_finite(value: Any, path: str) -> str | None:
     if isinstance(value, float) and not math.isfinite(value):
         return path
@@ -139,6 +190,14 @@ class AllocateRequest(BaseModel):
     options: dict[str, Any] = Field(
         default_factory=dict, description="Solver options, e.g. {'beta': 0.5} for pso."
     )
+    planned: PlannedChannel | None = Field(
+        default=None,
+        description=(
+            "Predicted per-snapshot gains over the upload window: MemCen's set (solvers "
+            "pso, exact, l2m, dqn, relax_round, waterfilling, tradeoff) is checked on it and "
+            "trimmed to what finishes by the deadline; `channel` then holds the statistics."
+        ),
+    )
 
 
 class PowerRequest(AllocateRequest):
@@ -152,8 +211,13 @@ class PowerRequest(AllocateRequest):
     )
 
     selected: list[str] = Field(description="UAV ids whose uploads must complete.")
-    mode: Literal["min", "max"] = Field(
-        default="min", description="min: minimal powers; max: sum-rate-maximising powers."
+    mode: Literal["min", "max", "eager"] = Field(
+        default="min",
+        description=(
+            "min: minimal powers; max: sum-rate-maximising powers; eager: the minimal powers "
+            "scaled by one common factor until P_sum or a P_max binds (every SINR rises, "
+            "uploads run ahead while the link is good)."
+        ),
     )
 
 

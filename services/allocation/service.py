@@ -15,6 +15,7 @@ import numpy as np
 
 from services.allocation.channel import effective_gains
 from services.allocation.feasibility import min_power_dropping
+from services.allocation.planned import PLANNED_CHECK_SOLVERS, check_decision
 from services.allocation.power import max_rate_power
 from services.allocation.problem import Decision, Instance, evaluate, make_decision
 from services.allocation.schemas import (
@@ -174,23 +175,56 @@ def to_response(instance: Instance, decision: Decision) -> AllocateResponse:
 
 
 def allocate(req: AllocateRequest, settings: Settings | None = None) -> AllocateResponse:
-    """Solve problem P1 with `req.solver`, or problem Q when `req.mu` is set."""
+    """Solve problem P1 with `req.solver`, or problem Q when `req.mu` is set.
+
+    With `req.planned` the slow timescale also checks MemCen's set on the planned channel
+    (two time scales, §V-D): `channel` holds the statistics it selects on, `planned` the
+    per-snapshot prediction its deadline is checked on (``services.allocation.planned``).
+    """
     instance = build_instance(req, settings)
+    solver = "tradeoff" if req.mu is not None else req.solver
+    if req.planned is not None and solver not in PLANNED_CHECK_SOLVERS:
+        raise InvalidInput(
+            f"planned: the planned-channel check is MemCen's deadline constraint; solver "
+            f"{solver!r} is a baseline, which runs on its own objective. MemCen's solvers: "
+            f"{sorted(PLANNED_CHECK_SOLVERS)}",
+            details={"field": "planned", "solvers": sorted(PLANNED_CHECK_SOLVERS)},
+        )
     if req.mu is not None:
         decision = solve(instance, "tradeoff", mu=req.mu)
     else:
         decision = solve(instance, req.solver, **req.options)
+    if req.planned is not None and instance.k:
+        decision = check_decision(
+            instance,
+            decision,
+            req.planned.gains,
+            req.planned.times_s,
+            margin=req.planned.margin,
+            policy=req.planned.policy,
+            search=req.planned.search,
+        )
     return to_response(instance, decision)
 
 
+def _no_planned(req: AllocateRequest, endpoint: str) -> None:
+    if req.planned is not None:
+        raise InvalidInput(
+            f"planned: only /allocate checks a set on a planned channel, not {endpoint}",
+            details={"field": "planned"},
+        )
+
+
 def allocate_power(req: PowerRequest, settings: Settings | None = None) -> AllocateResponse:
-    """Fixed selected set, new channel: minimal (mode "min") or rate-maximising powers.
+    """Fixed selected set, new channel: minimal (mode "min"), rate-maximising ("max") or
+    minimal powers spent up to the budget ("eager", the fast timescale's rule).
 
     If the set no longer fits, the lowest-weight members are dropped until it does; the
     response keeps the requested set as `selected`, reports `feasible: false` and names the
     dropped UAVs in diagnostics, so the fleet manager decides.
     """
     t0 = time.perf_counter()
+    _no_planned(req, "/allocate/power")
     instance = build_instance(req, settings)
     index = {u: i for i, u in enumerate(instance.ids)}
     unknown = [u for u in req.selected if u not in index]
@@ -216,6 +250,10 @@ def allocate_power(req: PowerRequest, settings: Settings | None = None) -> Alloc
     dropped = [instance.ids[i] for i in drops]
     if req.mode == "max":
         p = max_rate_power(instance, keep, deliver=keep, start_power_w=p)
+    elif req.mode == "eager":
+        from services.allocation.schedule import spend_budget
+
+        p = spend_budget(p, instance.p_max_w, instance.p_sum_w)
     decision = make_decision(
         instance, mask, p, diagnostics={"mode": req.mode, "dropped": dropped, "iterations": 1}
     )
@@ -231,6 +269,7 @@ def allocate_power(req: PowerRequest, settings: Settings | None = None) -> Alloc
 def allocate_region(req: RegionRequest, settings: Settings | None = None) -> RegionResponse:
     """Sweep μ and return the accuracy–rate boundary points of problem Q."""
     t0 = time.perf_counter()
+    _no_planned(req, "/allocate/region")
     instance = build_instance(req, settings)
     rows = sweep(instance, req.mus)
     points = [RegionPoint(**{k: v for k, v in r.items() if k != "power_w"}) for r in rows]

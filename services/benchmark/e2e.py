@@ -28,6 +28,12 @@ from typing import Any
 
 import numpy as np
 
+from services.allocation.planned import PLANNED_CHECK_SOLVERS
+from services.allocation.statistics import (
+    mean_path_gain,
+    rate_equivalent_path_gain,
+    statistical_gains,
+)
 from services.config import Settings
 from services.demo.evaluation import (
     METHODS,
@@ -160,6 +166,7 @@ def run_trial(
     frames_per_uav: int | None = None,
     platform_caps: dict[str, int] | None = None,
     questions_per_uav: int = 10,
+    total_questions: int | None = None,
     pilots_per_uav: int | None = None,
     pilot_ratio: float | None = None,
     pilot_sampling: str | None = None,
@@ -177,6 +184,8 @@ def run_trial(
     the ``gae_pilot_ratio`` setting), picked by ``pilot_sampling`` (default
     ``gae_pilot_sampling``), exactly as the simulated fleet of a round picks them.
     ``Trial.reexam`` runs a further exam on the same trial with other pilots.
+    ``total_questions`` L splits the exam as L_k ≈ L·η_k (paper eq. gae) instead of
+    ``questions_per_uav`` for every UAV.
     ``question_set`` picks what ``Trial.ask`` scores: ``"scene"`` the scenario's own questions
     (every object), ``"rescue"`` questions about the rescue targets only (Town05's mission,
     :func:`~services.simulator.questions.mission_questions`); ``Trial.ask(ids, "scene")``
@@ -291,7 +300,8 @@ def run_trial(
                 data=ExamCreate(
                     round_id=round_id,
                     uav_ids=ids,
-                    questions_per_uav=questions,
+                    questions_per_uav=None if total_questions else questions,
+                    total_questions=total_questions,
                     eta_prior={u: float(eta[u]) for u in ids},
                     memory_version=0,
                 ),
@@ -438,8 +448,10 @@ def allocation_request(
     noise_power_w: float | None = None,
     mu: float | None = None,
     pilot_time_s: float | None = None,
+    planned: dict[str, Any] | None = None,
 ) -> Any:
-    """The trial's `/allocate` body for one solver and channel (overrides for sweeps)."""
+    """The trial's `/allocate` body for one solver and channel (overrides for sweeps);
+    ``planned`` is the request's planned channel (``times_s``, ``gains``, ``policy``)."""
     from services.allocation.schemas import AllocateRequest
 
     c = trial.comm
@@ -466,6 +478,7 @@ def allocation_request(
         solver=solver,
         mu=mu,
         pilot_time_s=pilot_time_s,
+        planned=planned,
     )
 
 
@@ -473,48 +486,6 @@ def gains_of(h: np.ndarray, receiver: str, noise_power_w: float) -> np.ndarray:
     from services.allocation.channel import effective_gains
 
     return effective_gains(h, receiver, noise_power_w)
-
-
-def mean_path_gain(h_series: np.ndarray) -> np.ndarray:
-    """Large-scale gain of each link averaged over the mission, from its channel snapshots.
-
-    The planned trajectories fix distances and blockage before the flight; averaging the
-    per-antenna power over all snapshots (S, K, N) → (K,) gives the statistic the slow
-    timescale selects on, rather than the one instant at take-off (a link blocked at t = 0
-    would otherwise look hopeless for the whole mission and stretch the pilot phase).
-    """
-    return np.mean(np.abs(np.asarray(h_series)) ** 2, axis=(0, 2))
-
-
-def rate_equivalent_path_gain(
-    h_series: np.ndarray, *, power_w: float, noise_power_w: float
-) -> np.ndarray:
-    """Per-link gain whose rate equals the link's mean rate over the planned trajectory.
-
-    With 20-dB blockage the mean gain (:func:`mean_path_gain`) is set by the unblocked
-    snapshots, yet a blocked second carries almost nothing: by Jensen, the rate of the mean
-    gain overstates the mean rate, and a set chosen on it misses its deadline. The statistic
-    here is g_eq with log2(1 + N g_eq p/σ²) = mean_t log2(1 + ‖h_k(t)‖² p/σ²) at the pilot
-    power p = p̄ = min(P_max, P_sum/K) of eq. (pilot-overhead), interference left out (it
-    depends on the other links' powers). Shapes: (S, K, N) → (K,).
-    """
-    hs = np.asarray(h_series)
-    n = hs.shape[-1]
-    snr = np.sum(np.abs(hs) ** 2, axis=2) * power_w / noise_power_w  # (S, K)
-    mean_rate = np.mean(np.log2(1.0 + snr), axis=0)
-    return np.expm1(mean_rate * np.log(2.0)) * noise_power_w / (n * power_w)
-
-
-def statistical_gains(path_gain: np.ndarray, n_antennas: int) -> np.ndarray:
-    """Expected MRC gains from large-scale fading only (the pre-flight channel statistics).
-
-    E‖h_k‖² = N·g_k and E|h_kᴴh_j|²/‖h_k‖² ≈ g_j for independent Rayleigh vectors.
-    Shapes: path_gain (K,) → (K, K).
-    """
-    g = np.asarray(path_gain, dtype=float)
-    out = np.tile(g[None, :], (g.size, 1))
-    np.fill_diagonal(out, n_antennas * g)
-    return out
 
 
 def evaluate_methods(
@@ -575,33 +546,19 @@ def mission_window_s(trial: Trial) -> float:
     return float(times[-1] + step)
 
 
-PLANNED_CHECK_SOLVERS = frozenset(
-    {"pso", "exact", "l2m", "dqn", "relax_round", "waterfilling", "tradeoff"}
-)
-"""MemCen solvers: their slow-timescale set is checked on the planned trajectory's channel."""
-
-
 def planned_gains(trial: Trial) -> list[np.ndarray]:
     """Per-snapshot effective gains the server can predict before the flight.
 
-    The planned trajectories fix each link's distance and blockage at every second, so the
-    large-scale gain g_k(t) (path loss, shadowing, 20-dB blockage) is known; small-scale fading
-    is not, and its expectation gives the MRC statistics E‖h_k‖² = N·g_k(t), interference
-    ≈ g_j(t) (:func:`statistical_gains`). With N = 256 antennas the fading hardens, so this
-    predicts the per-second rates well. Returns one (K, K) matrix per snapshot.
+    Distance and blockage along the planned trajectories give the large-scale gain g_k(t)
+    (``services.simulator.channels.planned_path_gains``); small-scale fading is not known, and
+    its expectation gives the MRC statistics E‖h_k‖² = N·g_k(t), interference ≈ g_j(t)
+    (:func:`~services.allocation.statistics.statistical_gains`). With N = 256 antennas the
+    fading hardens, so this predicts the per-second rates well. One (K, K) matrix per snapshot.
     """
-    from services.simulator import channels as chan
+    from services.simulator.channels import planned_path_gains
 
-    ch, c = trial.scenario.channels, trial.comm
-    rows = [ch.uav_ids.index(u) for u in trial.ids]
-    g = chan.path_gain(
-        np.asarray(ch.distances_series_m)[:, rows],
-        np.asarray(ch.blocked_series)[:, rows],
-        ref_path_loss_db=c.ref_path_loss_db,
-        shadowing_db=c.shadowing_db,
-        path_loss_exponent=c.path_loss_exponent,
-        blockage_loss_db=c.blockage_loss_db,
-    )
+    ch = trial.scenario.channels
+    g = planned_path_gains(ch, trial.comm, [ch.uav_ids.index(u) for u in trial.ids])
     n = int(np.asarray(ch.h_series).shape[-1])
     return [statistical_gains(g[s], n) for s in range(g.shape[0])]
 
@@ -649,39 +606,6 @@ def upload_window(
     return dict(zip(trial.ids, left.tolist(), strict=True)), sums
 
 
-def deliverable_set(
-    trial: Trial,
-    selected: Sequence[str],
-    planned: Sequence[np.ndarray],
-    *,
-    times: np.ndarray,
-    window_s: float,
-    need: dict[str, float],
-    priority: dict[str, float],
-    noise_power_w: float,
-    policy: str = "eager",
-    margin: float = 0.05,
-) -> list[str]:
-    """MemCen's slow-timescale set, made deliverable on the planned trajectory's channel
-    (:func:`services.allocation.schedule.deliverable_subset`, value η·QoM)."""
-    from services.allocation.schedule import deliverable_subset
-
-    keep = deliverable_subset(
-        planned,
-        times,
-        window_s,
-        np.isin(trial.ids, list(selected)),
-        _vec(trial, need),
-        np.array([trial.eta[u] * trial.qoms[u] for u in trial.ids]),
-        _vec(trial, priority),
-        policy=policy,
-        margin=margin,
-        **_radio(trial, noise_power_w),
-    )
-    chosen = [u for u, k in zip(trial.ids, keep, strict=True) if k]
-    return [u for u in selected if u in chosen] + [u for u in chosen if u not in selected]
-
-
 def two_timescale(
     trial: Trial,
     *,
@@ -692,6 +616,8 @@ def two_timescale(
     noise_power_w: float | None = None,
     details: list[dict[str, Any]] | None = None,
     statistic: str = "rate",
+    search: str = "exact",
+    margin: float | None = None,
 ) -> list[MethodResult]:
     """Select from channel statistics before the flight, re-allocate power during it.
 
@@ -709,10 +635,11 @@ def two_timescale(
     pause first, then the method's own lowest-priority members (:func:`_drop_priority`).
     Delivered bits integrate each snapshot's rate until the next one. Uploads short of their
     payload at the window's end are incomplete: dropped from the memory and the UAV count.
-    MemCen's solvers (:data:`PLANNED_CHECK_SOLVERS`) also replay their set on the planned
-    trajectory's predicted channel before the flight and keep a deliverable one
-    (:func:`deliverable_set`): the deadline is a constraint of MemCen's problem, and on a
-    dynamic channel one statistic per link cannot check it. The baselines keep the set their
+    MemCen's solvers (:data:`PLANNED_CHECK_SOLVERS`) also send the planned trajectory's
+    predicted channel (:func:`planned_gains`) with their request, so ``/allocate`` replays
+    their set on it before the flight and keeps a deliverable one
+    (``services.allocation.planned``): the deadline is a constraint of MemCen's problem, and
+    on a dynamic channel one statistic per link cannot check it. The baselines keep the set their
     own objective picks, as the paper runs them.
     """
     from services.allocation.problem import pilot_time
@@ -745,10 +672,21 @@ def two_timescale(
         p_sum_w=c.power_sum_w,
     )
     snapshot_gains = [gains_of(series[s], c.receiver, noise) for s in range(len(times))]
-    planned = planned_gains(trial) if ch.is_dynamic else snapshot_gains
+    planned = (
+        {
+            "times_s": times.tolist(),
+            "gains": [g.tolist() for g in planned_gains(trial)],
+            "policy": policy,
+            "search": search,
+            **({"margin": margin} if margin is not None else {}),
+        }
+        if ch.is_dynamic
+        else None
+    )
     need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
     out = []
     for name, solver in methods:
+        checked = planned is not None and solver in PLANNED_CHECK_SOLVERS
         req = allocation_request(
             trial,
             solver=solver,
@@ -756,23 +694,16 @@ def two_timescale(
             deadline_s=t_pilot + window,
             pilot_time_s=t_pilot,
             noise_power_w=noise,
+            planned=planned if checked else None,
         )
         dec = allocate(req)
-        sel = [u for u in dec.selected if u in set(dec.delivered)]
         prio = _drop_priority(trial, solver, path_gain)
-        chosen = list(sel)
-        if solver in PLANNED_CHECK_SOLVERS and ch.is_dynamic:
-            sel = deliverable_set(
-                trial,
-                sel,
-                planned,
-                times=times,
-                window_s=window,
-                need=need,
-                priority=prio,
-                noise_power_w=noise,
-                policy=policy,
-            )
+        if checked:  # its deadline was checked on the planned channel: that set flies
+            chosen = list(dec.diagnostics["planned_check"]["selected_on_statistics"])
+            sel = list(dec.selected)
+        else:
+            sel = [u for u in dec.selected if u in set(dec.delivered)]
+            chosen = list(sel)
         left, rate_sum = upload_window(
             trial,
             sel,

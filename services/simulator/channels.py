@@ -57,3 +57,25 @@ def effective_gains_at(h: np.ndarray, *, receiver: str = "mrc", noise_power_w: f
     from services.allocation.channel import effective_gains
 
     return effective_gains(np.asarray(h), receiver, noise_power_w)
+
+
+def planned_path_gains(channels: object, comm: object, rows: list[int] | None = None) -> np.ndarray:
+    """Large-scale gains (S, K) along the planned trajectories of a dynamic scenario.
+
+    The planned flight fixes each link's distance and blockage at every snapshot, so the server
+    knows path loss, shadowing and the 20-dB blockage before take-off; only the small-scale
+    fading is unknown. ``channels`` is a scenario's ``Channels`` (with ``distances_series_m``
+    and ``blocked_series``), ``comm`` its ``CommParams``; ``rows`` picks and orders links.
+    """
+    d = np.asarray(channels.distances_series_m)  # type: ignore[attr-defined]
+    b = np.asarray(channels.blocked_series)  # type: ignore[attr-defined]
+    if rows is not None:
+        d, b = d[:, rows], b[:, rows]
+    return path_gain(
+        d,
+        b,
+        ref_path_loss_db=comm.ref_path_loss_db,  # type: ignore[attr-defined]
+        shadowing_db=comm.shadowing_db,  # type: ignore[attr-defined]
+        path_loss_exponent=comm.path_loss_exponent,  # type: ignore[attr-defined]
+        blockage_loss_db=comm.blockage_loss_db,  # type: ignore[attr-defined]
+    )

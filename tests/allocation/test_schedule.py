@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from services.allocation.schedule import (
+    best_deliverable_subset,
     deliverable_subset,
     finished,
     rates_bps,
@@ -69,6 +70,14 @@ def test_snapshot_powers_are_the_power_endpoints_minimal_powers(seed: int) -> No
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-15)
     eager = snapshot_powers(g, left, remaining, active, prio, policy="eager", **RADIO)
     np.testing.assert_allclose(eager, spend_budget(want, PMAX, PSUM), rtol=1e-9, atol=1e-15)
+    ref_eager = allocate_power(
+        PowerRequest(
+            **body, selected=[u for u, a in zip(ids, active, strict=True) if a], mode="eager"
+        )
+    )
+    np.testing.assert_allclose(
+        eager, [ref_eager.power_w[u] for u in ids], rtol=1e-9, atol=1e-15
+    )  # the endpoint's eager mode is the same rule
     assert np.all(got[~active] == 0)
 
 
@@ -191,3 +200,70 @@ def test_an_overfull_step_pauses_the_lowest_priority_member() -> None:
         }
         ref = allocate_power(PowerRequest(**body, selected=["u0", "u1", "u2"]))
         assert ref.diagnostics["dropped"] == [f"u{low}"]
+
+
+def _window_instance(seed: int, k: int = 5, steps: int = 8):
+    """A random dynamic channel where some, not all, sets finish: links drop out mid-window."""
+    rng = np.random.default_rng(seed)
+    base = _gains(rng, k)
+    series = []
+    cut = rng.integers(0, steps + 1, k)  # link i is blocked from step cut[i] on
+    for s in range(steps):
+        g = base.copy()
+        g[:, s >= cut] *= 0.01
+        series.append(g)
+    need = rng.uniform(1e9, 4e9, k)
+    value = rng.choice([0.0, 0.1, 0.2, 0.5], k)
+    return series, np.arange(steps, dtype=float) * 10.0, need, value
+
+
+def _brute_force(series, times, need, value, margin=0.05):
+    k = len(value)
+    best = 0.0
+    for bits in range(1, 2**k):
+        mask = np.array([(bits >> i) & 1 for i in range(k)], dtype=bool)
+        left, _ = replay_window(series, times, 80.0, mask, need * (1 + margin), value, **RADIO)
+        if finished(left, need * (1 + margin))[mask].all():
+            best = max(best, float(value[mask].sum()))
+    return best
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_exact_search_finds_the_most_valuable_set_that_finishes(seed: int) -> None:
+    # differential against all 2^K subsets replayed one by one
+    series, times, need, value = _window_instance(seed)
+    got = best_deliverable_subset(series, times, 80.0, need, value, value, **RADIO)
+    assert got is not None
+    left, _ = replay_window(series, times, 80.0, got, need * 1.05, value, **RADIO)
+    assert finished(left, need * 1.05)[got].all()
+    assert float(value[got].sum()) == pytest.approx(_brute_force(series, times, need, value))
+    assert not (got & (value <= 0)).any()  # a zero-value upload only takes power
+    # never below the repair, which starts from everyone
+    rep = deliverable_subset(
+        series, times, 80.0, np.ones(len(value), bool), need, value, value, **RADIO
+    )
+    assert float(value[got].sum()) >= float(value[rep].sum()) - 1e-12
+
+
+def test_exact_search_keeps_an_incumbent_of_equal_value_and_gives_up_on_many() -> None:
+    series, times, need, value = _window_instance(4)
+    got = best_deliverable_subset(series, times, 80.0, need, value, value, **RADIO)
+    inc = got.copy()
+    inc[np.flatnonzero(value <= 0)[:1]] = True  # same value, one more (zero-value) member
+    kept = best_deliverable_subset(series, times, 80.0, need, value, value, incumbent=inc, **RADIO)
+    assert np.array_equal(kept, inc)
+    assert (
+        best_deliverable_subset(series, times, 80.0, need, value, value, max_candidates=1, **RADIO)
+        is None
+    )
+
+
+def test_exact_search_stops_at_its_replay_budget_and_knows_when_everyone_fits() -> None:
+    series, times, need, value = _window_instance(0)  # binding: not everyone fits
+    assert (
+        best_deliverable_subset(series, times, 80.0, need, value, value, max_replays=3, **RADIO)
+        is None
+    )
+    easy = need / 100  # everyone fits: one replay decides
+    got = best_deliverable_subset(series, times, 80.0, easy, value, value, max_replays=1, **RADIO)
+    assert np.array_equal(got, value > 0)

@@ -17,7 +17,7 @@ from services.allocation.schedule import spend_budget as _spend_budget
 from services.benchmark.e2e import (
     PLANNED_CHECK_SOLVERS,
     Trial,
-    deliverable_set,
+    allocation_request,
     mean_path_gain,
     mission_window_s,
     mu_region,
@@ -134,15 +134,26 @@ def test_planned_check_drops_what_would_miss_the_deadline(town05: Trial, monkeyp
     assert checked["r"].feasible or checked["r"].selected  # a usable decision either way
 
 
-def test_deliverable_set_adds_back_what_still_fits(town05: Trial) -> None:
+def test_planned_check_adds_back_what_still_fits(town05: Trial) -> None:
+    from services.allocation.planned import check_decision
+    from services.allocation.problem import make_decision
+    from services.allocation.service import build_instance
+
     ch = town05.scenario.channels
     times = np.asarray(ch.times_s, dtype=float)
     need = {u: town05.payload_bits[u] - town05.pilot_bits[u] for u in town05.ids}
     prio = {u: town05.eta[u] * town05.qoms[u] for u in town05.ids}
     planned = planned_gains(town05)
-    kw = dict(times=times, window_s=200.0, need=need, priority=prio, noise_power_w=1e-13)
-    kept = deliverable_set(town05, [], planned, **kw)  # start empty: only add-backs
+    req = allocation_request(
+        town05, solver="pso", gains=planned[0], deadline_s=210.0, pilot_time_s=10.0
+    )
+    instance = build_instance(req)
+    empty = make_decision(instance, np.zeros(instance.k, bool), np.zeros(instance.k))
+    out = check_decision(instance, empty, planned, times)  # start empty: only add-backs
+    kept = [u for u, k in zip(town05.ids, out.selected, strict=True) if k]
     assert kept and all(prio[u] > 0 for u in kept)
+    assert out.diagnostics["planned_check"]["added"] == kept
+    kw = dict(times=times, window_s=200.0, need=need, priority=prio, noise_power_w=1e-13)
     left, _ = upload_window(town05, kept, planned, **kw)
     assert all(left[u] <= need[u] * 1e-5 for u in kept)
 

@@ -1,0 +1,160 @@
+"""MemCen's deadline on a dynamic channel: check a decision on the planned channel.
+
+Before the flight MemCen selects on channel *statistics* (``services.allocation.statistics``),
+one number per link. On a channel that moves in and out of building shadow that number cannot
+tell a link blocked for the second half of the flight from a steady one, so a set chosen on
+it can miss the deadline that is a constraint of MemCen's problem. The planned trajectories do
+fix each link's distance and blockage at every second, so the server can *predict* the
+per-second effective gains before take-off (fading at its mean) and replay the fast timescale
+over them (``services.allocation.schedule``). :func:`check_decision` keeps the part of the
+decision that finishes there, then adds back what still fits.
+
+Only MemCen's solvers take the check: the baselines run as the paper runs them, on their own
+objective (some of SenCen's uploads "fail to complete" in its Table V).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from services.allocation.feasibility import min_power_dropping
+from services.allocation.problem import Decision, FloatArray, Instance, make_decision
+from services.allocation.problem import delivered as delivered_mask
+from services.allocation.schedule import (
+    POLICIES,
+    best_deliverable_subset,
+    deliverable_subset,
+    finished,
+    replay_window,
+)
+from services.errors import InvalidInput
+
+PLANNED_CHECK_SOLVERS = frozenset(
+    {"pso", "exact", "l2m", "dqn", "relax_round", "waterfilling", "tradeoff"}
+)
+"""MemCen's solvers: the ones whose set the planned-channel check applies to."""
+
+SEARCHES = ("repair", "exact")
+DEFAULT_MARGIN = 0.05
+"""Payload padding of the check, for the fading the prediction leaves out."""
+
+
+def validate_series(
+    instance: Instance, gains_series: Sequence[FloatArray], times_s: FloatArray
+) -> tuple[list[FloatArray], FloatArray]:
+    """The series as arrays, checked against the instance: (S, K, K) gains.
+
+    ``times_s`` count from the start of the upload window (the end of the pilot phase), so
+    the window is [0, T − T_Pilot); snapshots from its end on are a plan that outlasts the
+    upload and are not replayed (``snapshots_in_window`` says how many were). InvalidInput
+    names the ``planned`` field at fault.
+    """
+    k = instance.k
+    times = np.asarray(times_s, dtype=float)
+    gs = [np.asarray(g, dtype=float) for g in gains_series]
+    if any(g.shape != (k, k) for g in gs):
+        raise InvalidInput(
+            f"planned.gains: every snapshot must be a {k}×{k} matrix (one row and column per "
+            "UAV, in the order of uavs)",
+            details={"field": "planned.gains"},
+        )
+    return gs, times
+
+
+def check_decision(
+    instance: Instance,
+    decision: Decision,
+    gains_series: Sequence[FloatArray],
+    times_s: FloatArray,
+    *,
+    margin: float = DEFAULT_MARGIN,
+    policy: str = "eager",
+    search: str = "exact",
+) -> Decision:
+    """The decision made deliverable on the planned channel (value and priority η·QoM).
+
+    The solver's set, less what it cannot deliver even on its statistics, is replayed over
+    the window with payloads padded by ``margin``; members that would miss the deadline go
+    (``schedule.deliverable_subset``), UAVs with value that still fit come back. ``search=
+    "exact"`` then looks for a more valuable deliverable set among all of them
+    (``schedule.best_deliverable_subset``; the repair stands when too many UAVs have value).
+    The returned decision has the minimal powers of the kept set on the request's
+    (statistical) gains, and ``diagnostics["planned_check"]`` says what changed and what the
+    replay predicts:
+    ``selected_on_statistics`` (the solver's set that its powers deliver on the statistics),
+    ``dropped``, ``added``, ``finishes_on_planned`` and ``planned_left_bits`` (unpadded).
+    """
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    if search not in SEARCHES:
+        raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+    gs, times = validate_series(instance, gains_series, times_s)
+    ids = instance.ids
+    need = instance.payload_bits - instance.pilot_bits
+    w = instance.weights
+    radio = {
+        "bandwidth_hz": instance.bandwidth_hz,
+        "noise_power_w": instance.noise_power_w,
+        "p_max_w": instance.p_max_w,
+        "p_sum_w": instance.p_sum_w,
+    }
+    window = instance.remaining_time_s
+    chosen = decision.selected.copy()
+    on_stats = decision.diagnostics.get("delivered", np.flatnonzero(chosen).tolist())
+    start = chosen & np.isin(np.arange(instance.k), list(on_stats))
+    keep = deliverable_subset(
+        gs, times, window, start, need, w, w, policy=policy, margin=margin, **radio
+    )
+    searched = "repair"
+    if search == "exact":
+        exact = best_deliverable_subset(
+            gs, times, window, need, w, w, policy=policy, margin=margin, incumbent=keep, **radio
+        )
+        if exact is not None:
+            keep, searched = exact, "exact"
+    left, _ = replay_window(gs, times, window, keep, need, w, policy=policy, **radio)
+    p, drops = min_power_dropping(
+        instance.gains,
+        instance.gamma,
+        keep,
+        w,
+        noise_power_w=instance.noise_power_w,
+        p_max_w=instance.p_max_w,
+        p_sum_w=instance.p_sum_w,
+    )
+    report = {
+        "selected_on_statistics": [ids[i] for i in np.flatnonzero(start)],
+        "dropped": [ids[i] for i in np.flatnonzero(start & ~keep)],
+        "added": [ids[i] for i in np.flatnonzero(keep & ~start)],
+        "finishes_on_planned": [ids[i] for i in np.flatnonzero(keep & finished(left, need))],
+        "planned_left_bits": {ids[i]: float(max(left[i], 0.0)) for i in np.flatnonzero(keep)},
+        "margin": float(margin),
+        "policy": policy,
+        "search": searched,
+        "snapshots": len(gs),
+        "snapshots_in_window": int(np.sum(times < window)),
+    }
+    diagnostics = {**decision.diagnostics, "planned_check": report}
+    diagnostics.pop("delivered", None)
+    if drops:
+        diagnostics.setdefault("warnings", []).append(
+            "the set that finishes on the planned channel does not fit the request's statistical "
+            f"gains: {[ids[i] for i in drops]} get no power there"
+        )
+    out = make_decision(instance, keep, p, diagnostics=diagnostics)
+    got = delivered_mask(instance, p) & keep
+    out.diagnostics["delivered"] = [int(i) for i in np.flatnonzero(got)]
+    out.solver = decision.solver
+    out.solve_time_s = decision.solve_time_s
+    return out
+
+
+__all__ = [
+    "DEFAULT_MARGIN",
+    "PLANNED_CHECK_SOLVERS",
+    "SEARCHES",
+    "check_decision",
+    "validate_series",
+]
