@@ -382,8 +382,19 @@ def _round_allocation_body(
     sc = fleet.scenario
     comm = sc.manifest.comm
     ch = sc.channels
-    h = np.asarray(ch.h)[[ch.uav_ids.index(u) for u in ids]]
-    gains = effective_gains(h, comm.receiver, float(comm.noise_power_w)).tolist()
+    b = _budgets(sc)
+    stats = fleet.flight_statistics(  # a dynamic channel: what the round selected on
+        ids,
+        statistic="rate",
+        p_max_w=b["p_max_w"],
+        p_sum_w=b["p_sum_w"],
+        noise_power_w=b["noise_power_w"],
+    )
+    if stats is not None:
+        gains = stats.tolist()
+    else:
+        h = np.asarray(ch.h)[[ch.uav_ids.index(u) for u in ids]]
+        gains = effective_gains(h, comm.receiver, float(comm.noise_power_w)).tolist()
     rows = []
     for u in rnd["uavs"]:
         spec = fleet.uav_spec(u["uav_id"])
@@ -399,11 +410,7 @@ def _round_allocation_body(
                 "similarity": float(similarity.get(u["uav_id"], 0.0)),
             }
         )
-    return {
-        "uavs": rows,
-        "channel": {"gains": gains},
-        **_budgets(sc),
-    }
+    return {"uavs": rows, "channel": {"gains": gains}, **b}
 
 
 def _ask_all(

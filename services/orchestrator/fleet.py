@@ -171,6 +171,59 @@ class ScenarioFleet:
         h = np.asarray(h)[rows]
         return vectors_payload(h, receiver=receiver)
 
+    def channel_series(self, uav_ids: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
+        """A dynamic scenario's channel over the flight: times (S,) and vectors (S, K, N).
+
+        Rows follow ``uav_ids``; None for a static scenario (one snapshot is all there is).
+        Mission time 0 is the start of the upload window, as in the benchmark's Table V.
+        """
+        ch = self.scenario.channels
+        if ch is None or not ch.is_dynamic:
+            return None
+        rows = [ch.uav_ids.index(u) for u in uav_ids]
+        return np.asarray(ch.times_s, dtype=float), np.asarray(ch.h_series)[:, rows]
+
+    def flight_statistics(
+        self,
+        uav_ids: list[str],
+        *,
+        statistic: str,
+        p_max_w: float,
+        p_sum_w: float,
+        noise_power_w: float,
+    ) -> np.ndarray | None:
+        """(K, K) gains the slow timescale selects on: ``statistic`` over the flight.
+
+        ``services.allocation.statistics.series_statistic`` of :meth:`channel_series`; None
+        for a static scenario.
+        """
+        from services.allocation.statistics import series_statistic
+
+        series = self.channel_series(uav_ids)
+        if series is None:
+            return None
+        return series_statistic(
+            series[1],
+            statistic=statistic,
+            p_max_w=p_max_w,
+            p_sum_w=p_sum_w,
+            noise_power_w=noise_power_w,
+        )
+
+    def planned_path_gains(self, uav_ids: list[str]) -> np.ndarray | None:
+        """Large-scale gains (S, K) along the planned trajectories; None if static.
+
+        What the server knows before take-off: distance and blockage at every snapshot
+        (``services.simulator.channels.planned_path_gains``), not the fading.
+        """
+        from services.simulator.channels import planned_path_gains
+
+        ch = self.scenario.channels
+        if ch is None or not ch.is_dynamic:
+            return None
+        rows = [ch.uav_ids.index(u) for u in uav_ids]
+        return planned_path_gains(ch, self.scenario.manifest.comm, rows)
+
 
 def vectors_payload(h: np.ndarray, *, receiver: str) -> dict[str, Any]:
     """Complex channel vectors, shape (K, N), as the allocation API's ``channel`` object."""

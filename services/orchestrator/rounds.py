@@ -29,7 +29,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, select, update
+from sqlalchemy import Engine, func, select, update
 from sqlalchemy.orm import Session
 
 from services.db.models import Round
@@ -75,7 +75,13 @@ def _crash_point(name: str) -> None:
 # ------------------------------------------------------------------------------------------
 
 
+MAX_ROUND_ID = 2**63 - 1
+"""Round ids are SQL BIGINTs: a larger id names no round (and SQLite cannot even bind it)."""
+
+
 def load(session: Session, round_id: int) -> tuple[Round, RoundDetail]:
+    if not 0 <= round_id <= MAX_ROUND_ID:
+        raise NotFound(f"round_id {round_id} does not exist", details={"field": "round_id"})
     rnd = session.get(Round, round_id)
     detail = session.get(RoundDetail, round_id)
     if rnd is None or detail is None:
@@ -453,10 +459,60 @@ def channel_gains(ctx: Context, uav_ids: list[str], *, at_s: float | None = None
     return effective_gains(h, receiver, float(budgets["noise_power_w"])).tolist()
 
 
+def slow_timescale_channel(ctx: Context, uav_ids: list[str]) -> tuple[list, dict | None]:
+    """What the selection sees before the flight: (gains K×K, planned channel or None).
+
+    A dynamic scenario source selects on channel *statistics* over the flight (paper §V-D;
+    ``channel.statistic``: ``rate`` by default, ``mean``, or ``snapshot`` for the take-off
+    instant), and, unless ``channel.planned_check`` is off, sends the per-second gains the
+    planned trajectories predict so ``/allocate`` checks MemCen's deadline on them. The
+    statistics are MRC's expectations (N·g_k on the diagonal, g_j off it); IRC only does
+    better. Other channels: the given gains or vectors, and the given ``channel.planned``.
+    """
+    from services.allocation.statistics import statistical_gains
+
+    ch = ctx.params.get("channel") or {"source": "scenario"}
+    statistic = ch.get("statistic") or "rate"
+    if ch.get("source") == "scenario" and ctx.fleet is not None and statistic != "snapshot":
+        b = ctx.params["budgets"]
+        gains = ctx.fleet.flight_statistics(
+            uav_ids,
+            statistic=statistic,
+            p_max_w=float(b["p_max_w"]),
+            p_sum_w=float(b["p_sum_w"]),
+            noise_power_w=float(b["noise_power_w"]),
+        )
+        if gains is not None:
+            planned = None
+            if ch.get("planned_check", True):
+                times, h = ctx.fleet.channel_series(uav_ids)
+                g = ctx.fleet.planned_path_gains(uav_ids)
+                n = int(h.shape[-1])
+                planned = {
+                    "times_s": times.tolist(),
+                    "gains": [statistical_gains(g[s], n).tolist() for s in range(g.shape[0])],
+                }
+            return gains.tolist(), _with_policy(ctx, planned)
+    return channel_gains(ctx, uav_ids), _with_policy(ctx, ch.get("planned"))
+
+
+def _with_policy(ctx: Context, planned: dict | None) -> dict | None:
+    """The planned check replays the round's own fast-timescale rule."""
+    if planned is None:
+        return None
+    return {**planned, "policy": ctx.params.get("fast_timescale") or "eager"}
+
+
 def allocation_body(
     ctx: Context, uavs: list[RoundUav], *, solver: str | None = None, gains: list | None = None
 ) -> dict[str, Any]:
-    """The ``/allocate`` request of this round (also used for the baselines)."""
+    """The ``/allocate`` request of this round (also used for the baselines).
+
+    Without ``gains`` it is the slow timescale's request (:func:`slow_timescale_channel`); a
+    planned channel goes only with MemCen's solvers, the baselines run on their objective.
+    """
+    from services.allocation.planned import PLANNED_CHECK_SOLVERS
+
     budgets = ctx.params["budgets"]
     specs = {u["id"]: u for u in ctx.params.get("uavs", [])}
     rows = []
@@ -474,11 +530,12 @@ def allocation_body(
             if spec.get(key) is not None:
                 row[key] = float(spec[key])
         rows.append(row)
+    planned = None
+    if gains is None:
+        gains, planned = slow_timescale_channel(ctx, [u.uav_id for u in uavs])
     body: dict[str, Any] = {
         "uavs": rows,
-        "channel": {
-            "gains": gains if gains is not None else channel_gains(ctx, [u.uav_id for u in uavs])
-        },
+        "channel": {"gains": gains},
         "bandwidth_hz": budgets["bandwidth_hz"],
         "noise_power_w": budgets["noise_power_w"],
         "deadline_s": budgets["deadline_s"],
@@ -490,6 +547,9 @@ def allocation_body(
         body["pilot_time_s"] = budgets["pilot_time_s"]
     if ctx.params.get("mu") is not None and solver is None:
         body["mu"] = ctx.params["mu"]
+    effective = "tradeoff" if body.get("mu") is not None else body["solver"]
+    if planned is not None and effective in PLANNED_CHECK_SOLVERS:
+        body["planned"] = planned
     return body
 
 
@@ -513,7 +573,10 @@ def step_allocate(ctx: Context) -> dict[str, Any]:
     selected = set(decision.get("selected", []))
     with session_scope(ctx.engine) as s:
         _, det = load(s, ctx.round_id)
-        det.decision = {**decision, "request": {k: v for k, v in body.items() if k != "channel"}}
+        request = {k: v for k, v in body.items() if k not in ("channel", "planned")}
+        if "planned" in body:  # the series itself is large: keep its shape
+            request["planned_snapshots"] = len(body["planned"]["times_s"])
+        det.decision = {**decision, "request": request}
         det.decision_version = det.decision_version + 1
         for u in uavs_of(s, ctx.round_id):
             u.selected = u.uav_id in selected
@@ -565,6 +628,57 @@ def deliverable_bits(
     return total
 
 
+def fly(ctx: Context) -> int:
+    """The fast timescale of a simulated flight: one channel update per realised snapshot.
+
+    A scenario fleet on a dynamic channel plays its UAVs' CSI reports: at each 1-s snapshot
+    of the flight (mission time 0 = the end of the pilot phase, as the planned channel
+    assumes) the round re-allocates power with the set fixed (:func:`update_channel`, real
+    ``/allocate/power`` calls), so what each upload delivers by the deadline comes from the
+    realised channel, blockage included. Resumable: snapshots already posted are skipped.
+    Returns the number of updates posted now.
+    """
+    ch = ctx.params.get("channel") or {"source": "scenario"}
+    if ctx.fleet is None or ch.get("source") != "scenario":
+        return 0
+    with session_scope(ctx.engine) as s:
+        _, det = load(s, ctx.round_id)
+        pilot_time_s = float((det.decision or {}).get("pilot_time_s") or 0.0)
+        ids = [u.uav_id for u in uavs_of(s, ctx.round_id)]
+        if not any(u.selected for u in uavs_of(s, ctx.round_id)):
+            return 0
+        done = s.scalar(
+            select(func.max(RoundChannelUpdate.at_s)).where(
+                RoundChannelUpdate.round_id == ctx.round_id
+            )
+        )
+    series = ctx.fleet.channel_series(ids)
+    if series is None:
+        return 0
+    deadline_s = float(ctx.params["budgets"]["deadline_s"])
+    posted = 0
+    times = series[0]
+    for i, t in enumerate(times):
+        at = pilot_time_s + float(t)
+        if at > deadline_s:
+            break
+        if done is not None and at <= float(done) + 1e-9:
+            continue
+        update_channel(
+            ctx.engine,
+            ctx.round_id,
+            clients=ctx.clients,
+            channel={"source": "scenario", "receiver": ch.get("receiver", "mrc")},
+            at_s=at,
+            fleet=ctx.fleet,
+        )
+        posted += 1
+        if i % 20 == 0:
+            ctx.report("uploads_requested", event="flight", at_s=at, snapshots=len(times))
+        _crash_point(f"flight:{i}")
+    return posted
+
+
 def step_ingest_uploads(ctx: Context) -> dict[str, Any]:
     """uploads_requested → uploads_ingested: the selected UAVs upload their memories.
 
@@ -575,6 +689,7 @@ def step_ingest_uploads(ctx: Context) -> dict[str, Any]:
     """
     if ctx.fleet is None:
         return _external_summary(ctx)
+    flown = fly(ctx)
     batch = int((ctx.params.get("fleet") or {}).get("upload_batch", 500))
     budgets = ctx.params["budgets"]
     with session_scope(ctx.engine) as s:
@@ -620,7 +735,7 @@ def step_ingest_uploads(ctx: Context) -> dict[str, Any]:
                 row.delivered_bits = row.pilot_bits + (row.payload_bits - row.pilot_bits) * (
                     limit / max(len(frames), 1)
                 )
-    return {"frames_uploaded": uploaded}
+    return {"frames_uploaded": uploaded, "channel_updates": flown}
 
 
 def _external_uploads_done(ctx: Context) -> bool:
@@ -748,12 +863,16 @@ def update_channel(
     clients: Clients,
     channel: dict[str, Any],
     at_s: float,
+    fleet: ScenarioFleet | None = None,
 ) -> dict[str, Any]:
     """Fast time scale: re-allocate power for new channel state with the selected set fixed.
 
     Allowed while the upload window is open (allocated, uploads_requested). The result says
     which selected UAVs can no longer finish by the deadline (``at_risk``); they are reported
-    ``incomplete`` when their upload ends.
+    ``incomplete`` when their upload ends. The powers follow the round's ``fast_timescale``:
+    ``eager`` spends the budget left after the minimal powers (``/allocate/power`` mode
+    ``eager``), ``jit`` keeps the minimal ones (mode ``min``). ``fleet`` spares a scenario
+    source reloading its directory on every update.
     """
     with session_scope(engine) as s:
         rnd, det = load(s, round_id)
@@ -775,14 +894,21 @@ def update_channel(
         if not sel:
             raise Conflict(f"round {round_id} selected no UAV: nothing to re-allocate")
         ctx = Context(engine, round_id, clients, {**params, "channel": channel})
-        fleet = params.get("fleet") or {}
-        if fleet.get("kind") == "scenario" and channel.get("source") == "scenario":
+        spec = params.get("fleet") or {}
+        if fleet is not None:
+            ctx.fleet = fleet
+        elif spec.get("kind") == "scenario" and channel.get("source") == "scenario":
             ctx.fleet = ScenarioFleet(
-                root=_path(fleet["scenario_dir"]),
-                frame_limit=fleet.get("frame_limit"),
-                uav_limit=fleet.get("uav_limit"),
+                root=_path(spec["scenario_dir"]),
+                frame_limit=spec.get("frame_limit"),
+                uav_limit=spec.get("uav_limit"),
             )
-        gains = np.asarray(channel_gains(ctx, [u.uav_id for u in uavs], at_s=at_s))
+        pilot_time_s = float((det.decision or {}).get("pilot_time_s") or 0.0)
+        # a dynamic scenario's channel series is the upload window: its flight starts when
+        # the pilots are in (as the slow timescale's planned channel assumes)
+        gains = np.asarray(
+            channel_gains(ctx, [u.uav_id for u in uavs], at_s=max(at_s - pilot_time_s, 0.0))
+        )
         if gains.shape != (len(uavs), len(uavs)):
             raise InvalidInput(
                 f"channel.gains: expected {len(uavs)}×{len(uavs)} for the round's candidates, "
@@ -792,7 +918,6 @@ def update_channel(
         idx = [u.position for u in sel]
         body = allocation_body(ctx, sel, gains=gains[np.ix_(idx, idx)].tolist())
         body["selected"] = [u.uav_id for u in sel]
-        pilot_time_s = float((det.decision or {}).get("pilot_time_s") or 0.0)
         body["pilot_time_s"] = pilot_time_s
         remaining_s = float(budgets["deadline_s"]) - max(at_s, pilot_time_s)
         # Rates needed from now on: what is left of each payload over the time that is left.
@@ -802,6 +927,7 @@ def update_channel(
             )
             row["pilot_bits"] = float(min(row["payload_bits"], u.pilot_bits + done))
         body["deadline_s"] = max(remaining_s, 1e-3) + pilot_time_s
+        body["mode"] = "min" if params.get("fast_timescale") == "jit" else "eager"
     result = clients.allocation.allocate_power(body)
     rate = result.get("rate_bps") or {}
     power = result.get("power_w") or {}

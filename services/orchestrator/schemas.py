@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from services.allocation.schemas import PlannedChannel
+
 Finite = {"allow_inf_nan": False}
 
 # Request examples shown in the OpenAPI document (tests/api_contract validates each one).
@@ -91,12 +93,45 @@ class ChannelSpec(BaseModel):
     )
     receiver: Literal["mrc", "irc"] = "mrc"
     source: Literal["scenario"] | None = None
+    statistic: Literal["rate", "mean", "snapshot"] | None = Field(
+        None,
+        description=(
+            "scenario source, dynamic channel: what the selection sees before the flight. "
+            "rate (default): per link, the gain whose rate is its mean rate over the flight; "
+            "mean: the mean gain; snapshot: the take-off instant"
+        ),
+    )
+    planned_check: bool = Field(
+        True,
+        description=(
+            "scenario source, dynamic channel: check MemCen's set on the channel the planned "
+            "trajectories predict, keeping only uploads that finish by the deadline"
+        ),
+    )
+    planned: PlannedChannel | None = Field(
+        None,
+        description=(
+            "gains or vectors: your own predicted per-snapshot gains over the upload window, "
+            "passed to /allocate for MemCen's planned-channel check"
+        ),
+    )
 
     @model_validator(mode="after")
     def _one_source(self) -> ChannelSpec:
         given = [x is not None for x in (self.gains, self.vectors, self.source)]
         if sum(given) != 1:
             raise ValueError("give exactly one of gains, vectors or source")
+        if self.source is not None and self.planned is not None:
+            raise ValueError(
+                "planned: a scenario source predicts its own planned channel; give planned "
+                "with gains or vectors"
+            )
+        if self.source is None and self.statistic is not None:
+            raise ValueError("statistic applies to a scenario source only")
+        if self.planned is not None:
+            k = len(self.gains) if self.gains is not None else len(self.vectors["real"])
+            if any(len(g) != k for g in self.planned.gains):
+                raise ValueError(f"planned.gains: every snapshot must be {k}×{k}, like the channel")
         if self.gains is not None:
             k = len(self.gains)
             if any(len(r) != k for r in self.gains):
@@ -146,6 +181,14 @@ class RoundCreate(BaseModel):
     exam: ExamSettings = Field(default_factory=ExamSettings)
     eta_prior: dict[str, float] | None = None
     fleet: FleetSpec = Field(default_factory=FleetSpec)
+    fast_timescale: Literal["eager", "jit"] = Field(
+        "eager",
+        description=(
+            "powers on each channel update, the set fixed: eager spends the budget left after "
+            "the minimal powers (uploads run ahead while links are good), jit keeps the "
+            "minimal ones; the planned-channel check replays the same rule"
+        ),
+    )
     auto_close: bool = True
     start: bool = Field(True, description="drive the round in the background right away")
 

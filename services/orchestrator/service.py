@@ -23,6 +23,7 @@ from services.orchestrator import rounds
 from services.orchestrator.clients import Clients, make_clients
 from services.orchestrator.fleet import ScenarioFleet
 from services.orchestrator.schemas import (
+    Budgets,
     ChannelUpdate,
     ChannelUpdateResult,
     DecisionRead,
@@ -62,11 +63,17 @@ def create_round(session: Session, *, body: RoundCreate, settings: Settings | No
             spec = fleet.uav_spec(uav_id)
             spec.update({k: v for k, v in given.get(uav_id, {}).items() if v is not None})
             candidates.append(spec)
+        comm = fleet.scenario.manifest.comm
         if body.channel is None:
-            params["channel"] = {
-                "source": "scenario",
-                "receiver": fleet.scenario.manifest.comm.receiver,
-            }
+            params["channel"] = {"source": "scenario", "receiver": comm.receiver}
+        if "budgets" not in body.model_fields_set:  # the scenario's own radio (Town05: −100 dBm)
+            params["budgets"] = Budgets(
+                bandwidth_hz=comm.bandwidth_hz,
+                deadline_s=comm.collection_time_s,
+                noise_power_w=comm.noise_power_w,
+                p_max_w=comm.power_max_w,
+                p_sum_w=comm.power_sum_w,
+            ).model_dump(mode="json")
     else:
         candidates = [u.model_dump() for u in body.uavs or []]
         missing = [u["id"] for u in candidates if not u.get("payload_bits")]

@@ -40,6 +40,18 @@ async def test_unknown_round_is_404_everywhere(aclient) -> None:
             assert "9999" in r.json()["error"]["message"]
         r = await c.post("/rounds/9999/channel", json={"eta_prior": {"uav-01": 1.0}})
         assert r.status_code == 404
+        # an id past SQL's BIGINT (SQLite cannot bind it: was a 500, found by the fuzzer)
+        huge = 2**64
+        for method, path in [
+            ("GET", f"/rounds/{huge}"),
+            ("GET", f"/rounds/{huge}/decision"),
+            ("POST", f"/rounds/{huge}/close"),
+            ("POST", f"/rounds/{huge}/resume"),
+        ]:
+            r = await c.request(method, path)
+            assert r.status_code == 404, (path, r.text)
+        r = await c.post(f"/rounds/{huge}/channel", json={"eta_prior": {"uav-01": 1.0}})
+        assert r.status_code == 404, r.text
 
 
 BAD = [

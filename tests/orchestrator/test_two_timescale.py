@@ -22,6 +22,7 @@ BODY = {
     "channel": {"gains": [[H, 0, 0], [0, H, 0], [0, 0, H]]},
     "budgets": {"p_sum_w": 0.09, "p_max_w": 0.1, "pilot_time_s": 0.0},  # room for two
     "solver": "exact",
+    "fast_timescale": "jit",  # minimal powers on each update: the numbers below are those
     "start": False,
 }
 
@@ -129,3 +130,93 @@ def test_new_eta_prior_triggers_a_new_selection(live) -> None:
         got = c.get(f"/rounds/{rid}").json()
         assert got["state"] == "uploads_requested"  # an external fleet now uploads
         assert [e["to_state"] for e in got["events"]].count("exams_done") == 2
+
+
+def test_a_planned_channel_keeps_memcen_to_uploads_that_finish(live) -> None:
+    # uav-02's link is planned to be blocked after 100 s: at 10 Mbit/s it sends 1 of its
+    # 3 Gbit by then, so the selection must leave it out and take uav-03 instead
+    url, db_url = live
+    times = [0.0, 100.0, 200.0, 300.0, 400.0, 500.0]
+    snaps = []
+    for t in times:
+        g = [[H, 0, 0], [0, H * (1e-6 if t >= 100 else 1.0), 0], [0, 0, H]]
+        snaps.append(g)
+    body = {**BODY, "channel": {**BODY["channel"], "planned": {"times_s": times, "gains": snaps}}}
+    qom = {"uav-01": 0.9, "uav-02": 0.8, "uav-03": 0.1}
+    with httpx.Client(base_url=url, timeout=30) as c:
+        plain = c.post("/rounds", json=BODY).json()["id"]
+        _to_uploads_requested(db_url, plain, qom)
+        assert c.get(f"/rounds/{plain}/decision").json()["selected"] == ["uav-01", "uav-02"]
+        r = c.post("/rounds", json=body)
+        assert r.status_code == 202, r.text
+        rid = r.json()["id"]
+        _to_uploads_requested(db_url, rid, qom)
+        dec = c.get(f"/rounds/{rid}/decision").json()
+        assert dec["selected"] == ["uav-01", "uav-03"]
+        assert dec["upload"]["uav-02"] is False
+        bad = {
+            **body,
+            "channel": {**body["channel"], "planned": {"times_s": [0.0], "gains": [[[H]]]}},
+        }
+        r = c.post("/rounds", json=bad)
+        assert r.status_code == 422 and "3×3" in r.text
+
+
+def _allocate_scenario_round(db_url: str, rid: int, root) -> rounds.Context:
+    """Every candidate at QoM 0.5; allocate for real; the context the driver would hold."""
+    from services.config import get_settings
+    from services.orchestrator.fleet import ScenarioFleet
+
+    engine = make_engine(db_url)
+    with session_scope(engine) as s:
+        rounds.transition(s, rid, from_state="created", to_state="pilots_received")
+        for u in rounds.uavs_of(s, rid):
+            u.qom, u.score, u.eta, u.pilot_bits = 0.5, 5.0, 1.0, 0.0
+        rounds.transition(s, rid, from_state="pilots_received", to_state="exams_done")
+        params = rounds.load(s, rid)[0].params
+    ctx = rounds.Context(
+        engine, rid, make_clients(get_settings()), params, fleet=ScenarioFleet(root=root)
+    )
+    for state in ("exams_done", "allocated"):
+        info = rounds.STEPS[state](ctx)
+        with session_scope(engine) as s:
+            rounds.transition(s, rid, from_state=state, to_state=rounds.NEXT[state], detail=info)
+    return ctx
+
+
+def test_a_simulated_flight_replays_the_realised_channel(live, tmp_path) -> None:
+    # Town05 seed 1, a 20-s flight over blocked and open streets. Selected on flight statistics
+    # alone, one of five uploads misses the deadline on the realised channel; with the planned
+    # check the set is four, and each of them finishes
+    from services.demo.pipeline import simulate
+
+    url, db_url = live
+    root = simulate(tmp_path / "data" / "t5", seed=1, uavs=6, frames=200, preset="town05")
+    base = {
+        "fleet": {"kind": "scenario", "scenario_dir": str(root)},
+        "budgets": {"noise_power_w": 1e-13, "deadline_s": 25.0, "pilot_time_s": 5.0},
+        "solver": "exact",
+        "start": False,
+    }
+    out = {}
+    with httpx.Client(base_url=url, timeout=30) as c:
+        for check in (True, False):
+            body = {**base, "channel": {"source": "scenario", "planned_check": check}}
+            r = c.post("/rounds", json=body)
+            assert r.status_code == 202, r.text
+            ctx = _allocate_scenario_round(db_url, r.json()["id"], root)
+            assert rounds.fly(ctx) == 20  # one update per 1-s snapshot of the window
+            assert rounds.fly(ctx) == 0  # resumable: nothing posted twice
+            with session_scope(ctx.engine) as s:
+                sel = [u for u in rounds.uavs_of(s, ctx.round_id) if u.selected]
+            short = [
+                u.uav_id
+                for u in sel
+                if rounds.deliverable_bits(
+                    ctx.engine, ctx.round_id, u, deadline_s=25.0, pilot_time_s=5.0
+                )
+                < u.payload_bits * (1 - rounds.RATE_SLACK)
+            ]
+            out[check] = (len(sel), short)
+    assert out[False][0] == 5 and len(out[False][1]) == 1
+    assert out[True] == (4, [])
