@@ -18,7 +18,7 @@ scaling, without a request per snapshot.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -150,6 +150,26 @@ def finished(left_bits: FloatArray, need_bits: FloatArray) -> FloatArray:
     return np.asarray(left_bits) <= np.asarray(need_bits) * DONE_RTOL
 
 
+def _replayer(
+    gains_series: Sequence[FloatArray],
+    times_s: FloatArray,
+    window_s: float,
+    need_bits: FloatArray,
+    priority: FloatArray,
+    policy: str,
+    radio: dict[str, float],
+) -> Callable[[FloatArray], FloatArray]:
+    """``mask → bits still missing`` over one window: the replay both set searches repeat."""
+
+    def left_of(mask: FloatArray) -> FloatArray:
+        left, _ = replay_window(
+            gains_series, times_s, window_s, mask, need_bits, priority, policy=policy, **radio
+        )
+        return left
+
+    return left_of
+
+
 def deliverable_subset(
     gains_series: Sequence[FloatArray],
     times_s: FloatArray,
@@ -180,21 +200,16 @@ def deliverable_subset(
     """
     val = np.asarray(value, dtype=float)
     padded = np.asarray(need_bits, dtype=float) * (1.0 + margin)
+    radio = {
+        "bandwidth_hz": bandwidth_hz,
+        "noise_power_w": noise_power_w,
+        "p_max_w": p_max_w,
+        "p_sum_w": p_sum_w,
+    }
+    left_of = _replayer(gains_series, times_s, window_s, padded, priority, policy, radio)
 
     def replay(mask: FloatArray) -> tuple[float, float, FloatArray]:
-        left, _ = replay_window(
-            gains_series,
-            times_s,
-            window_s,
-            mask,
-            padded,
-            priority,
-            bandwidth_hz=bandwidth_hz,
-            noise_power_w=noise_power_w,
-            p_max_w=p_max_w,
-            p_sum_w=p_sum_w,
-            policy=policy,
-        )
+        left = left_of(mask)
         late = mask & ~finished(left, padded)
         missing = float(np.sum(np.maximum(left[late], 0.0) / padded[late]))
         return float(val[mask & ~late].sum()), missing, late
@@ -260,25 +275,19 @@ def best_deliverable_subset(
         return None
     k = len(val)
     replays = [0]
+    radio = {
+        "bandwidth_hz": bandwidth_hz,
+        "noise_power_w": noise_power_w,
+        "p_max_w": p_max_w,
+        "p_sum_w": p_sum_w,
+    }
+    left_of = _replayer(gains_series, times_s, window_s, padded, priority, policy, radio)
 
     def fits(members: tuple[int, ...]) -> bool:
         replays[0] += 1
         mask = np.zeros(k, dtype=bool)
         mask[list(members)] = True
-        left, _ = replay_window(
-            gains_series,
-            times_s,
-            window_s,
-            mask,
-            padded,
-            priority,
-            bandwidth_hz=bandwidth_hz,
-            noise_power_w=noise_power_w,
-            p_max_w=p_max_w,
-            p_sum_w=p_sum_w,
-            policy=policy,
-        )
-        return bool(finished(left, padded)[mask].all())
+        return bool(finished(left_of(mask), padded)[mask].all())
 
     def key(members: tuple[int, ...]) -> tuple[float, int, float]:
         return (float(val[list(members)].sum()), -len(members), -float(padded[list(members)].sum()))

@@ -675,7 +675,6 @@ def fly(ctx: Context) -> int:
         posted += 1
         if i % 20 == 0:
             ctx.report("uploads_requested", event="flight", at_s=at, snapshots=len(times))
-        _crash_point(f"flight:{i}")
     return posted
 
 
