@@ -261,6 +261,13 @@ class RoundRead(BaseModel):
     selected: list[str]
     sum_rate_bps: float
     objective: float | None
+    planned_check: dict[str, Any] | None = Field(
+        None,
+        description=(
+            "what the planned-channel check did to MemCen's set (selected_on_statistics, "
+            "dropped, added, finishes_on_planned, search); null without a planned channel"
+        ),
+    )
     uploads: UploadProgress
     result: dict[str, Any] | None
     events: list[RoundEventRead]

@@ -157,6 +157,7 @@ def read_round(session: Session, round_id: int) -> RoundRead:
         selected=[u.uav_id for u in sel],
         sum_rate_bps=float(sum(u.rate_bps or 0.0 for u in sel)),
         objective=(det.decision or {}).get("objective"),
+        planned_check=((det.decision or {}).get("diagnostics") or {}).get("planned_check"),
         uploads=UploadProgress(
             deadline_s=det.upload_deadline_s,
             frames_uploaded=sum(u.frames_uploaded for u in sel),

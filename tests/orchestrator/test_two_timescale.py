@@ -154,6 +154,10 @@ def test_a_planned_channel_keeps_memcen_to_uploads_that_finish(live) -> None:
         dec = c.get(f"/rounds/{rid}/decision").json()
         assert dec["selected"] == ["uav-01", "uav-03"]
         assert dec["upload"]["uav-02"] is False
+        check = c.get(f"/rounds/{rid}").json()["planned_check"]
+        assert check["selected_on_statistics"] == ["uav-01", "uav-02"]
+        assert check["dropped"] == ["uav-02"] and check["added"] == ["uav-03"]
+        assert c.get(f"/rounds/{plain}").json()["planned_check"] is None
         bad = {
             **body,
             "channel": {**body["channel"], "planned": {"times_s": [0.0], "gains": [[[H]]]}},
