@@ -15,6 +15,7 @@ objective (some of SenCen's uploads "fail to complete" in its Table V).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -84,12 +85,14 @@ def check_decision(
     (statistical) gains, and ``diagnostics["planned_check"]`` says what changed and what the
     replay predicts:
     ``selected_on_statistics`` (the solver's set that its powers deliver on the statistics),
-    ``dropped``, ``added``, ``finishes_on_planned`` and ``planned_left_bits`` (unpadded).
+    ``dropped``, ``added``, ``finishes_on_planned``, ``planned_left_bits`` (unpadded) and
+    ``time_s`` (also counted in the decision's ``solve_time_s``).
     """
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     if search not in SEARCHES:
         raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+    t0 = time.perf_counter()
     gs, times = validate_series(instance, gains_series, times_s)
     ids = instance.ids
     need = instance.payload_bits - instance.pilot_bits
@@ -139,15 +142,17 @@ def check_decision(
     diagnostics = {**decision.diagnostics, "planned_check": report}
     diagnostics.pop("delivered", None)
     if drops:
-        diagnostics.setdefault("warnings", []).append(
+        diagnostics["warnings"] = [
+            *diagnostics.get("warnings", []),
             "the set that finishes on the planned channel does not fit the request's statistical "
-            f"gains: {[ids[i] for i in drops]} get no power there"
-        )
+            f"gains: {[ids[i] for i in drops]} get no power there",
+        ]
+    report["time_s"] = time.perf_counter() - t0
     out = make_decision(instance, keep, p, diagnostics=diagnostics)
     got = delivered_mask(instance, p) & keep
     out.diagnostics["delivered"] = [int(i) for i in np.flatnonzero(got)]
     out.solver = decision.solver
-    out.solve_time_s = decision.solve_time_s
+    out.solve_time_s = decision.solve_time_s + report["time_s"]  # the check is part of the solve
     return out
 
 
