@@ -775,9 +775,10 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             "the window is incomplete: not in the memory, not counted in UAVs. MemCen also "
             "checks its deadline constraint before the flight: its set is replayed through "
             "the fast timescale on the per-second gains the planned trajectories predict "
-            "(distance and blockage known, fading at its mean), and members that would not "
-            "finish are dropped (then others added back while all still finish); the "
-            "baselines keep the set their own objective picks.",
+            "(distance and blockage known, fading at its mean; `/allocate` with `planned`): "
+            "members that would not finish are dropped and others added back while all still "
+            "finish, then an exact search over the UAVs with value keeps the most valuable set "
+            "that finishes; the baselines keep the set their own objective picks.",
             "",
             "Questions: the rescue mission's (10 presence with absent-object negatives, 10 "
             "where, 10 which, 10 when, about the five rescue targets), since the paper's "
