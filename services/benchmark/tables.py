@@ -154,13 +154,17 @@ def method_table(
 def verdict(runs: list[list[MethodResult]], *, target_pct: float) -> str:
     """Whether MemCen meets the paper's accuracy and beats every baseline (mean over runs)."""
     names = [m.name for m in runs[0]]
-    mean = {n: float(np.mean([r[i].qa_accuracy or 0.0 for r in runs])) for i, n in enumerate(names)}
+    # percentages first, as the table's _pct does, so both print the same rounding
+    mean = {
+        n: float(np.mean([100 * (r[i].qa_accuracy or 0.0) for r in runs]))
+        for i, n in enumerate(names)
+    }
     best_other = max(v for n, v in mean.items() if n != "MemCen")
     mc = mean["MemCen"]
     return (
-        f"MemCen {100 * mc:.1f} % (target ≥ {target_pct:.1f} %: "
-        f"{'met' if 100 * mc >= target_pct else 'NOT met'}); best baseline "
-        f"{100 * best_other:.1f} % ({'MemCen above' if mc > best_other else 'MemCen NOT above'})"
+        f"MemCen {mc:.1f} % (target ≥ {target_pct:.1f} %: "
+        f"{'met' if mc >= target_pct else 'NOT met'}); best baseline "
+        f"{best_other:.1f} % ({'MemCen above' if mc > best_other else 'MemCen NOT above'})"
     )
 
 
