@@ -128,10 +128,6 @@ class ChannelSpec(BaseModel):
             )
         if self.source is None and self.statistic is not None:
             raise ValueError("statistic applies to a scenario source only")
-        if self.planned is not None:
-            k = len(self.gains) if self.gains is not None else len(self.vectors["real"])
-            if any(len(g) != k for g in self.planned.gains):
-                raise ValueError(f"planned.gains: every snapshot must be {k}×{k}, like the channel")
         if self.gains is not None:
             k = len(self.gains)
             if any(len(r) != k for r in self.gains):
@@ -140,6 +136,10 @@ class ChannelSpec(BaseModel):
                 raise ValueError("gains must be non-negative")
         if self.vectors is not None and set(self.vectors) != {"real", "imag"}:
             raise ValueError('vectors must have exactly the keys "real" and "imag"')
+        if self.planned is not None:
+            k = len(self.gains) if self.gains is not None else len(self.vectors["real"])
+            if any(len(g) != k or any(len(r) != k for r in g) for g in self.planned.gains):
+                raise ValueError(f"planned.gains: every snapshot must be {k}×{k}, like the channel")
         return self
 
 
@@ -303,6 +303,13 @@ class ChannelUpdate(BaseModel):
     def _something(self) -> ChannelUpdate:
         if self.channel is None and self.eta_prior is None:
             raise ValueError("give channel, eta_prior, or both")
+        if self.channel is not None and (
+            self.channel.planned is not None or self.channel.statistic is not None
+        ):
+            raise ValueError(
+                "channel.planned / channel.statistic belong to the selection (POST /rounds); "
+                "an update is one channel state"
+            )
         if self.eta_prior is not None and any(v < 0 for v in self.eta_prior.values()):
             raise ValueError("eta_prior values must be >= 0")
         return self

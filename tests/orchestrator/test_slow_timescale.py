@@ -95,8 +95,26 @@ def test_a_static_scenario_keeps_its_one_snapshot(tmp_path: Path) -> None:
         ({"source": "scenario", "planned": {"times_s": [0.0], "gains": [[[1.0]]]}}, "planned"),
         ({"gains": [[1.0]], "statistic": "rate"}, "statistic"),
         ({"gains": [[1.0, 0], [0, 1.0]], "planned": {"times_s": [0.0], "gains": [[[1.0]]]}}, "2×2"),
+        (
+            {
+                "gains": [[1.0, 0], [0, 1.0]],
+                "planned": {"times_s": [0.0], "gains": [[[1.0], [1.0]]]},
+            },
+            "2×2",
+        ),
     ],
 )
 def test_channel_spec_rejects_plans_it_cannot_use(spec: dict, needle: str) -> None:
     with pytest.raises(ValueError, match=needle):
         ChannelSpec(**spec)
+
+
+def test_a_channel_update_carries_no_plan() -> None:
+    from services.orchestrator.schemas import ChannelUpdate
+
+    plan = {"times_s": [0.0], "gains": [[[1.0]]]}
+    with pytest.raises(ValueError, match="selection"):
+        ChannelUpdate(at_s=1.0, channel={"gains": [[1.0]], "planned": plan})
+    # vectors without "real": a clear validation error, not a KeyError
+    with pytest.raises(ValueError, match="real"):
+        ChannelSpec(vectors={"imag": [[0.0]]}, planned=plan)
