@@ -53,7 +53,8 @@ def capped_water_filling(
     lam = np.asarray(lam, dtype=np.float64)
     h = np.asarray(direct_gain, dtype=np.float64)
     inv_snr = noise_power_w / h  # σ²/H_k
-    p_sat = inv_snr * np.expm1(lam * np.log(2.0))
+    with np.errstate(over="ignore"):  # a huge λ saturates at +inf: the cap is then P_max
+        p_sat = inv_snr * np.expm1(lam * np.log(2.0))
     cap = np.minimum(p_max_w, p_sat)
     live = (a > 0) & (lam > 0) & (cap > 0)
     power_w = np.zeros_like(a)
@@ -73,7 +74,11 @@ def capped_water_filling(
     # rising or hits its cap): binary-search the sorted breakpoints for the segment that
     # crosses P_sum, then solve the linear piece exactly. np.sort (no argsort, no gathers)
     # plus ~log2(2K) vectorised evaluations.
-    pts = np.sort(np.concatenate([off / s, (cap_l + off) / s]))
+    # A slope a_k c_k so small that its breakpoints overflow to +inf is a UAV that rises
+    # last; the piece it rises on is solved below without ever forming ν·s.
+    with np.errstate(over="ignore"):
+        start, end = off / s, (cap_l + off) / s
+    pts = np.sort(np.concatenate([start, end]))
     lo, hi = 0, pts.size - 1  # S(pts[0]) = 0 < P_sum ≤ S(pts[-1]) = Σ caps
     while hi - lo > 1:
         mid = (lo + hi) // 2
@@ -81,12 +86,21 @@ def capped_water_filling(
             lo = mid
         else:
             hi = mid
-    s_lo, s_hi = total(pts[lo]), total(pts[hi])
-    if s_hi > s_lo:
-        nu = pts[lo] + (p_sum_w - s_lo) * (pts[hi] - pts[lo]) / (s_hi - s_lo)
+    # On [pts[lo], pts[hi]] the rising members share what is left of P_sum in proportion to
+    # their slopes: p_k = p_k(ν_lo) + (P_sum − S(ν_lo))·s_k / Σ s_rising. Interpolating ν to an
+    # infinite pts[hi] would give every member its cap and overshoot P_sum.
+    nu_lo = pts[lo]
+    base = np.clip(nu_lo * s - off, 0.0, cap_l) if np.isfinite(nu_lo) else cap_l.copy()
+    rising = (start <= nu_lo) & (end > nu_lo)
+    left = p_sum_w - float(base.sum())
+    slope = float(s[rising].sum())
+    if left > 0 and slope > 0:
+        base[rising] = np.minimum(base[rising] + left * (s[rising] / slope), cap_l[rising])
+        with np.errstate(over="ignore"):
+            nu = nu_lo + left / slope
     else:
         nu = pts[hi]
-    power_w[live] = np.clip(nu * s - off, 0.0, cap_l)
+    power_w[live] = base
     return power_w, float(nu)
 
 

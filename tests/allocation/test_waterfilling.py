@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import cvxpy as cp
 import numpy as np
@@ -59,3 +60,14 @@ def test_decision_is_feasible_and_warns_when_interference_is_large() -> None:
     ratio = loud.diagnostics["interference_to_noise_max"]
     assert (ratio > 0.1) == bool(loud.diagnostics["warnings"])
     assert ratio > quiet.diagnostics["interference_to_noise_max"]
+
+
+def test_a_breakpoint_that_overflows_never_overshoots_p_sum() -> None:
+    # uav 1's slope a·c = 1e-312 puts its breakpoints past the largest float: interpolating the
+    # water level to +inf gave both UAVs their cap (0.2 W > P_sum = 0.15 W) and warned
+    a, lam, h = np.array([1.0, 1e-310]), np.array([1.0, 1e2]), np.array([1e-9, 1e-9])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        p, _ = capped_water_filling(a, lam, h, noise_power_w=1e-10, p_max_w=0.1, p_sum_w=0.15)
+    assert p.sum() <= 0.15 * (1 + 1e-12)
+    assert p[0] == pytest.approx(0.1)  # the UAV that matters still gets its cap
