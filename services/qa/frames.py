@@ -56,10 +56,11 @@ def quaternion_to_matrix(quat_xyzw: Sequence[float]) -> np.ndarray:
     q = _finite(quat_xyzw, "rotation")
     if q.shape != (4,):
         raise InvalidInput("rotation: a quaternion has 4 numbers [x, y, z, w]")
-    norm = float(np.linalg.norm(q))
-    if norm < 1e-9:
+    scale = float(np.max(np.abs(q)))
+    if scale < 1e-9:
         raise InvalidInput("rotation: the quaternion has zero norm")
-    x, y, z, w = q / norm
+    q = q / scale  # first to unit max-abs: the norm of [1e200, 0, 0, 1e200] would overflow
+    x, y, z, w = q / float(np.linalg.norm(q))
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

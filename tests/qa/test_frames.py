@@ -27,6 +27,13 @@ def test_quaternion_and_matrix_agree():
     assert np.allclose(t.inverse().apply(t.apply([4.0, 5.0, 6.0])), [4.0, 5.0, 6.0])
 
 
+def test_a_quaternion_of_any_scale_is_the_same_rotation():
+    # the norm of [0, 0, 1e200, 1e200] overflows: dividing by it gave zeros, i.e. the identity
+    want = quaternion_to_matrix([0.0, 0.0, 1.0, 1.0])  # +90° about z
+    assert np.allclose(quaternion_to_matrix([0.0, 0.0, 1e200, 1e200]), want, atol=1e-12)
+    assert not np.allclose(want, np.eye(3))
+
+
 def test_pose_orientation_composes():
     t = make_transform([[0, -1, 0], [1, 0, 0], [0, 0, 1]], [0, 0, 0])
     pose = transform_pose(t, [1, 0, 0, 0.0, 0.0, 0.2])
