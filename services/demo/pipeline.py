@@ -196,7 +196,7 @@ def run_demo(
                     "uav_limit": uavs,
                 },
                 "solver": solver,
-                "budgets": _budgets(scenario),
+                "budgets": _budgets(scenario, fleet),
                 "exam": {"questions_per_uav": 10, "pilots_per_uav": pilots_per_uav},
             }
             acc = api.request("POST", "/rounds", json=body)
@@ -222,7 +222,7 @@ def run_demo(
         memcen.selected = list(rnd["selected"])
         memcen.sum_score = float(sum(scores[i] for i in memcen.selected))
         memcen.sum_qom = float(sum(qoms[i] for i in memcen.selected))
-        memcen.sum_rate_bps = float(rnd["sum_rate_bps"])
+        memcen.sum_rate_bps = _decided_sum_rate(rnd)
 
         have = set(m0) | set(memcen.selected)
         extra = sorted({u for m in methods for u in m.selected} - have, key=ids.index)
@@ -316,15 +316,32 @@ def _write_stack_file(data_dir: Path, s: Settings) -> None:
     )
 
 
-def _budgets(scenario: Any) -> dict[str, float]:
+def _budgets(scenario: Any, fleet: ScenarioFleet | None = None) -> dict[str, float]:
+    """The scenario's radio; on a dynamic channel the uploads run during the flight
+    (``upload_window_s``: the deadline is T_Pilot + the flight, as in Table V)."""
     c = scenario.manifest.comm
-    return {
+    out = {
         "bandwidth_hz": float(c.bandwidth_hz),
         "deadline_s": float(c.collection_time_s),
         "noise_power_w": float(c.noise_power_w),
         "p_max_w": float(c.power_max_w),
         "p_sum_w": float(c.power_sum_w),
     }
+    window = fleet.flight_window_s() if fleet is not None else None
+    if window is not None:
+        out["upload_window_s"] = window
+    return out
+
+
+def _decided_sum_rate(rnd: dict[str, Any]) -> float:
+    """The sum rate MemCen's allocation decided, as the baselines' rows report theirs.
+
+    ``rnd["sum_rate_bps"]`` is the current one: after a flight's channel updates it is the
+    last snapshot's, zero once every upload has finished.
+    """
+    allocated = [e for e in rnd.get("events", []) if e["to_state"] == "allocated"]
+    detail = (allocated[-1].get("detail") or {}) if allocated else {}
+    return float(detail.get("sum_rate_bps") or rnd["sum_rate_bps"])
 
 
 def _question_dict(q: Any) -> dict[str, Any]:
@@ -345,7 +362,8 @@ def _baselines(
     scores = {u["uav_id"]: float(u["score"] or 0.0) for u in rnd["uavs"]}
     qoms = {u["uav_id"]: float(u["qom"] or 0.0) for u in rnd["uavs"]}
     sim = _semcom_similarity(fleet, ids, m0)
-    body = _round_allocation_body(rnd, fleet, sim)
+    decision = api.request("GET", f"/rounds/{round_id}/decision")
+    body = _round_allocation_body(rnd, fleet, sim, decision)
     out: list[MethodResult] = []
     for name, solver in METHODS:
         decision = clients.allocation.allocate({**body, "solver": solver})
@@ -371,9 +389,13 @@ def _semcom_similarity(
 
 
 def _round_allocation_body(
-    rnd: dict[str, Any], fleet: ScenarioFleet, similarity: dict[str, float]
+    rnd: dict[str, Any],
+    fleet: ScenarioFleet,
+    similarity: dict[str, float],
+    decision: dict[str, Any],
 ) -> dict[str, Any]:
-    """The /allocate request the round's MemCen solve used, plus the baselines' inputs."""
+    """The /allocate request the round's MemCen solve used, plus the baselines' inputs: the
+    same gains, and the round's own deadline and T_Pilot (``decision``)."""
     import numpy as np
 
     from services.allocation.channel import effective_gains
@@ -410,7 +432,18 @@ def _round_allocation_body(
                 "similarity": float(similarity.get(u["uav_id"], 0.0)),
             }
         )
-    return {"uavs": rows, "channel": {"gains": gains}, **b}
+    radio = {
+        k: v for k, v in b.items() if k in ("bandwidth_hz", "noise_power_w", "p_max_w", "p_sum_w")
+    }
+    timing = {
+        "deadline_s": float(decision.get("deadline_s") or b["deadline_s"]),
+        **(
+            {"pilot_time_s": float(decision["pilot_time_s"])}
+            if decision.get("pilot_time_s") is not None
+            else {}
+        ),
+    }
+    return {"uavs": rows, "channel": {"gains": gains}, **radio, **timing}
 
 
 def _ask_all(

@@ -564,11 +564,43 @@ def _per_id(decision: dict[str, Any], key: str, uav_id: str, default: float = 0.
     return default
 
 
+def fix_deadline(ctx: Context, body: dict[str, Any]) -> None:
+    """``budgets.upload_window_s``: the deadline is T_Pilot + the window, from now on.
+
+    T_Pilot is the given ``pilot_time_s`` or eq. (pilot-overhead) on the request's gains and
+    the pilots the UAVs sent; both go into the request and into the round's budgets, so the
+    upload step, the channel updates and a resumed driver all see the same deadline.
+    """
+    from services.allocation.problem import pilot_time
+
+    b = ctx.params["budgets"]
+    window = b.get("upload_window_s")
+    if not window:
+        return
+    t_pilot = b.get("pilot_time_s")
+    if t_pilot is None:
+        t_pilot = pilot_time(
+            np.asarray(body["channel"]["gains"], dtype=float),
+            np.array([float(u["pilot_bits"]) for u in body["uavs"]]),
+            bandwidth_hz=float(b["bandwidth_hz"]),
+            noise_power_w=float(b["noise_power_w"]),
+            p_max_w=float(b["p_max_w"]),
+            p_sum_w=float(b["p_sum_w"]),
+        )
+    fixed = {**b, "pilot_time_s": float(t_pilot), "deadline_s": float(t_pilot) + float(window)}
+    body["pilot_time_s"], body["deadline_s"] = fixed["pilot_time_s"], fixed["deadline_s"]
+    ctx.params = {**ctx.params, "budgets": fixed}
+    with session_scope(ctx.engine) as s:
+        rnd, _ = load(s, ctx.round_id)
+        rnd.params = {**(rnd.params or {}), "budgets": fixed}
+
+
 def step_allocate(ctx: Context) -> dict[str, Any]:
     """exams_done → allocated: MemCen (or the requested solver) over the exam's QoM."""
     with session_scope(ctx.engine) as s:
         uavs = uavs_of(s, ctx.round_id)
         body = allocation_body(ctx, uavs)
+    fix_deadline(ctx, body)
     decision = ctx.clients.allocation.allocate(body)
     selected = set(decision.get("selected", []))
     with session_scope(ctx.engine) as s:

@@ -47,10 +47,20 @@ class Budgets(BaseModel):
     pilot_time_s: float | None = Field(
         None, ge=0, description="T_Pilot; computed from eq. (pilot-overhead) when absent"
     )
+    upload_window_s: float | None = Field(
+        None,
+        gt=0,
+        description=(
+            "T − T_Pilot: when set, the deadline becomes T_Pilot + this once the pilots are in "
+            "(deadline_s is then replaced), e.g. a 200-s mission whose uploads run during the "
+            "flight; a scenario round on a dynamic channel defaults to its flight"
+        ),
+    )
 
     @model_validator(mode="after")
     def _pmax_le_psum(self) -> Budgets:
-        if self.pilot_time_s is not None and self.pilot_time_s >= self.deadline_s:
+        late = self.pilot_time_s is not None and self.pilot_time_s >= self.deadline_s
+        if late and self.upload_window_s is None:  # with a window the deadline is replaced
             raise ValueError("pilot_time_s must be shorter than deadline_s")
         return self
 

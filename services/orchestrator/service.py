@@ -73,6 +73,7 @@ def create_round(session: Session, *, body: RoundCreate, settings: Settings | No
                 noise_power_w=comm.noise_power_w,
                 p_max_w=comm.power_max_w,
                 p_sum_w=comm.power_sum_w,
+                upload_window_s=fleet.flight_window_s(),  # dynamic: uploads run in flight
             ).model_dump(mode="json")
     else:
         candidates = [u.model_dump() for u in body.uavs or []]

@@ -79,3 +79,17 @@ def test_statistical_gains_and_even_spacing() -> None:
     assert g[0, 0] == pytest.approx(256e-9) and g[0, 1] == pytest.approx(2e-9)
     assert evenly_spaced(list(range(100)), 3) == [0, 50, 99]
     assert evenly_spaced([1, 2], 5) == [1, 2]
+
+
+def test_memcens_row_reports_the_decided_sum_rate_not_the_last_snapshots() -> None:
+    from services.demo.pipeline import _decided_sum_rate
+
+    events = [
+        {"to_state": "allocated", "detail": {"sum_rate_bps": 3e6}},
+        {"to_state": "exams_done", "detail": {"reselect": True}},
+        {"to_state": "allocated", "detail": {"sum_rate_bps": 5e6}},  # the reselection decides
+        {"to_state": "uploads_ingested", "detail": {"channel_updates": 20}},
+    ]
+    # after a flight the UAVs' current rates are the last snapshot's: zero once all finished
+    assert _decided_sum_rate({"sum_rate_bps": 0.0, "events": events}) == 5e6
+    assert _decided_sum_rate({"sum_rate_bps": 7e6, "events": []}) == 7e6

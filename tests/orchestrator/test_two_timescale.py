@@ -166,7 +166,9 @@ def test_a_planned_channel_keeps_memcen_to_uploads_that_finish(live) -> None:
         assert r.status_code == 422 and "3×3" in r.text
 
 
-def _allocate_scenario_round(db_url: str, rid: int, root) -> rounds.Context:
+def _allocate_scenario_round(
+    db_url: str, rid: int, root, pilot_bits: float = 0.0
+) -> rounds.Context:
     """Every candidate at QoM 0.5; allocate for real; the context the driver would hold."""
     from services.config import get_settings
     from services.orchestrator.fleet import ScenarioFleet
@@ -175,7 +177,7 @@ def _allocate_scenario_round(db_url: str, rid: int, root) -> rounds.Context:
     with session_scope(engine) as s:
         rounds.transition(s, rid, from_state="created", to_state="pilots_received")
         for u in rounds.uavs_of(s, rid):
-            u.qom, u.score, u.eta, u.pilot_bits = 0.5, 5.0, 1.0, 0.0
+            u.qom, u.score, u.eta, u.pilot_bits = 0.5, 5.0, 1.0, pilot_bits
         rounds.transition(s, rid, from_state="pilots_received", to_state="exams_done")
         params = rounds.load(s, rid)[0].params
     ctx = rounds.Context(
@@ -224,3 +226,28 @@ def test_a_simulated_flight_replays_the_realised_channel(live, tmp_path) -> None
             out[check] = (len(sel), short)
     assert out[False][0] == 5 and len(out[False][1]) == 1
     assert out[True] == (4, [])
+
+
+def test_a_dynamic_scenario_round_uploads_during_its_flight(live, tmp_path) -> None:
+    # no budgets: the scenario's radio, and the upload window is the 20-s flight, so the
+    # deadline becomes T_Pilot + 20 s once the pilots are in (Table V's time line)
+    from services.demo.pipeline import simulate
+
+    url, db_url = live
+    root = simulate(tmp_path / "data" / "t5", seed=1, uavs=6, frames=200, preset="town05")
+    body = {"fleet": {"kind": "scenario", "scenario_dir": str(root)}, "start": False}
+    with httpx.Client(base_url=url, timeout=30) as c:
+        rid = c.post("/rounds", json=body).json()["id"]
+        engine = make_engine(db_url)
+        with session_scope(engine) as s:
+            budgets = rounds.load(s, rid)[0].params["budgets"]
+        assert budgets["upload_window_s"] == pytest.approx(20.0)
+        assert budgets["noise_power_w"] == pytest.approx(1e-13)  # Town05's −100 dBm
+        ctx = _allocate_scenario_round(db_url, rid, root, pilot_bits=2e7)
+        dec = c.get(f"/rounds/{rid}/decision").json()
+        assert dec["pilot_time_s"] > 0
+        assert dec["deadline_s"] == pytest.approx(dec["pilot_time_s"] + 20.0)
+        with session_scope(engine) as s:  # a resumed driver reads the same deadline
+            stored = rounds.load(s, rid)[0].params["budgets"]
+        assert stored["deadline_s"] == pytest.approx(dec["deadline_s"])
+        assert rounds.fly(ctx) == 20  # every snapshot of the flight lies in the window
