@@ -45,6 +45,12 @@ def main() -> None:
         action="store_true",
         help="skip Table V's per-UAV marginal values (one QA set per UAV and seed)",
     )
+    p.add_argument(
+        "--town05-total-questions",
+        type=int,
+        default=None,
+        help="Town05 exam budget L split as L_k ≈ L·η_k (default: 10 questions per UAV)",
+    )
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     a = p.parse_args()
     if a.merge:
@@ -62,6 +68,7 @@ def main() -> None:
         name=a.name,
         diagnose=not a.no_diagnose,
         table6_seeds=a.table6_seeds,
+        town05_total_questions=a.town05_total_questions,
     )
     config.command = "python benchmarks/e2e_tables.py " + " ".join(sys.argv[1:])
     result = run(a.out, config, say=lambda m: print(m, flush=True))

@@ -62,6 +62,8 @@ class Config:
     name: str | None = None  # output stem; default e2e_tables, or e2e_tables_town05 without III
     diagnose: bool = True  # Table V: per-UAV true marginal value (one extra QA set per UAV)
     table6_seeds: int | None = None  # Table VI's 1000/1500 rows; default: Town05 seeds
+    # Town05's exam: None = L_k = 10 per UAV; L = the paper's split L_k ≈ L·η_k (eq. gae)
+    town05_total_questions: int | None = None
     command: str = ""  # the command line, written into the header
 
     @property
@@ -83,6 +85,7 @@ class Config:
         name: str | None = None,
         diagnose: bool = True,
         table6_seeds: int | None = None,
+        town05_total_questions: int | None = None,
     ) -> Config:
         c = cls(
             quick=quick,
@@ -90,6 +93,7 @@ class Config:
             name=name,
             diagnose=diagnose,
             table6_seeds=table6_seeds,
+            town05_total_questions=town05_total_questions,
         )
         if quick:  # fewer seeds only: shorter flights would make every upload feasible
             c.seeds = 2
@@ -374,7 +378,9 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
 
     def town05_job(seed: int, w: int) -> None:
         t0 = time.perf_counter()
-        trial = _town05_trial(env, seed, fw_frames=fw, fw_cap=w)
+        trial = _town05_trial(
+            env, seed, fw_frames=fw, fw_cap=w, total_questions=config.town05_total_questions
+        )
         try:
             t1 = time.perf_counter()
             methods = TOWN05_METHODS if w == fw else (("MemCen", "pso"),)
@@ -481,8 +487,12 @@ def _checkpoint(out_dir: Path, c: Collected, config: Config, t_all: float) -> No
     write(out_dir, c, config)
 
 
-def _town05_trial(env: Env, seed: int, *, fw_frames: int, fw_cap: int) -> Any:
+def _town05_trial(
+    env: Env, seed: int, *, fw_frames: int, fw_cap: int, total_questions: int | None = None
+) -> Any:
     """A Town05 trial (3 random UAVs in M0, rescue-map η prior), FW frames capped at fw_cap.
+
+    ``total_questions`` L splits the exam as L_k ≈ L·η_k (default: 10 questions per UAV).
 
     Scored on the rescue mission's questions (the paper's η_k = Pr(q ∈ Q_k) is the rescue
     belief, so the query distribution it models is the rescue targets'); each method's memory
@@ -497,6 +507,7 @@ def _town05_trial(env: Env, seed: int, *, fw_frames: int, fw_cap: int) -> Any:
         m0_size=3,
         eta_prior="rescue",
         question_set="rescue",
+        total_questions=total_questions,
     )
 
 
@@ -851,6 +862,7 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             "quick": config.quick,
             "tables": list(config.tables),
             "table6_seeds": config.table6_seeds,
+            "town05_total_questions": config.town05_total_questions,
             "command": config.command,
         },
         "timings_s": c.timings,
