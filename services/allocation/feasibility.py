@@ -119,6 +119,23 @@ def min_power_dropping(
     return p, dropped
 
 
+def min_power_fitting(instance: Instance, mask: FloatArray) -> tuple[FloatArray, list[int]]:
+    """:func:`min_power_dropping` on an instance, dropping by its weights η·QoM.
+
+    What of `mask` the instance's budgets can serve at minimal power, and who had to go:
+    ``/allocate/power`` and the planned-channel check both ask this.
+    """
+    return min_power_dropping(
+        instance.gains,
+        instance.gamma,
+        mask,
+        instance.weights,
+        noise_power_w=instance.noise_power_w,
+        p_max_w=instance.p_max_w,
+        p_sum_w=instance.p_sum_w,
+    )
+
+
 def is_feasible(instance: Instance, mask: FloatArray) -> bool:
     """Whether every UAV in `mask` can complete its upload at once within the budgets."""
     return min_power(instance, mask) is not None

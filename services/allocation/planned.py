@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from services.allocation.feasibility import min_power_dropping
+from services.allocation.feasibility import min_power_fitting
 from services.allocation.problem import Decision, FloatArray, Instance, make_decision
 from services.allocation.problem import delivered as delivered_mask
 from services.allocation.schedule import (
@@ -118,15 +118,7 @@ def check_decision(
         if exact is not None:
             keep, searched = exact, "exact"
     left, _ = replay_window(gs, times, window, keep, need, w, policy=policy, **radio)
-    p, drops = min_power_dropping(
-        instance.gains,
-        instance.gamma,
-        keep,
-        w,
-        noise_power_w=instance.noise_power_w,
-        p_max_w=instance.p_max_w,
-        p_sum_w=instance.p_sum_w,
-    )
+    p, drops = min_power_fitting(instance, keep)
     report = {
         "selected_on_statistics": [ids[i] for i in np.flatnonzero(start)],
         "dropped": [ids[i] for i in np.flatnonzero(start & ~keep)],

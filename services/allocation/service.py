@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from services.allocation.channel import effective_gains
-from services.allocation.feasibility import min_power_dropping
+from services.allocation.feasibility import min_power_fitting
 from services.allocation.planned import PLANNED_CHECK_SOLVERS, check_decision
 from services.allocation.power import max_rate_power
 from services.allocation.problem import Decision, Instance, evaluate, make_decision
@@ -236,15 +236,7 @@ def allocate_power(req: PowerRequest, settings: Settings | None = None) -> Alloc
         raise InvalidInput("selected: duplicate UAV ids", details={"field": "selected"})
     mask = np.zeros(instance.k, dtype=bool)
     mask[[index[u] for u in req.selected]] = True
-    p, drops = min_power_dropping(
-        instance.gains,
-        instance.gamma,
-        mask,
-        instance.weights,
-        noise_power_w=instance.noise_power_w,
-        p_max_w=instance.p_max_w,
-        p_sum_w=instance.p_sum_w,
-    )
+    p, drops = min_power_fitting(instance, mask)
     keep = mask.copy()
     keep[drops] = False
     dropped = [instance.ids[i] for i in drops]
