@@ -59,6 +59,28 @@ def statistical_gains(path_gain: FloatArray, n_antennas: int) -> FloatArray:
     return out
 
 
+def series_path_gain(
+    h_series: FloatArray,
+    *,
+    statistic: str,
+    p_max_w: float,
+    p_sum_w: float,
+    noise_power_w: float,
+) -> FloatArray:
+    """One large-scale gain per link (K,) of a channel series (S, K, N) by ``statistic``.
+
+    ``"rate"``: :func:`rate_equivalent_path_gain` at the pilot power min(P_max, P_sum/K);
+    ``"mean"``: :func:`mean_path_gain`.
+    """
+    hs = np.asarray(h_series)
+    if statistic == "rate":
+        p_bar = min(p_max_w, p_sum_w / hs.shape[1])
+        return rate_equivalent_path_gain(hs, power_w=p_bar, noise_power_w=noise_power_w)
+    if statistic == "mean":
+        return mean_path_gain(hs)
+    raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
+
+
 def series_statistic(
     h_series: FloatArray,
     *,
@@ -67,26 +89,23 @@ def series_statistic(
     p_sum_w: float,
     noise_power_w: float,
 ) -> FloatArray:
-    """The (K, K) statistical gains of a channel series (S, K, N) by ``statistic``.
-
-    ``"rate"``: :func:`rate_equivalent_path_gain` at the pilot power min(P_max, P_sum/K);
-    ``"mean"``: :func:`mean_path_gain`.
-    """
-    hs = np.asarray(h_series)
-    if statistic == "rate":
-        p_bar = min(p_max_w, p_sum_w / hs.shape[1])
-        g = rate_equivalent_path_gain(hs, power_w=p_bar, noise_power_w=noise_power_w)
-    elif statistic == "mean":
-        g = mean_path_gain(hs)
-    else:
-        raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
-    return statistical_gains(g, int(hs.shape[-1]))
+    """The (K, K) statistical gains of a channel series (S, K, N) by ``statistic``
+    (:func:`series_path_gain`, then :func:`statistical_gains`)."""
+    g = series_path_gain(
+        h_series,
+        statistic=statistic,
+        p_max_w=p_max_w,
+        p_sum_w=p_sum_w,
+        noise_power_w=noise_power_w,
+    )
+    return statistical_gains(g, int(np.shape(h_series)[-1]))
 
 
 __all__ = [
     "STATISTICS",
     "mean_path_gain",
     "rate_equivalent_path_gain",
+    "series_path_gain",
     "series_statistic",
     "statistical_gains",
 ]

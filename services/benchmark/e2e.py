@@ -29,11 +29,7 @@ from typing import Any
 import numpy as np
 
 from services.allocation.planned import PLANNED_CHECK_SOLVERS
-from services.allocation.statistics import (
-    mean_path_gain,
-    rate_equivalent_path_gain,
-    statistical_gains,
-)
+from services.allocation.statistics import series_path_gain, statistical_gains
 from services.config import Settings
 from services.demo.evaluation import (
     METHODS,
@@ -655,13 +651,13 @@ def two_timescale(
     times = np.asarray(ch.times_s, dtype=float) if ch.is_dynamic else np.array([0.0])
     series = np.asarray(ch.h_series)[:, rows] if ch.is_dynamic else trial.h[None]
     window = float(window_s or mission_window_s(trial))
-    if statistic == "rate":
-        p_bar = min(c.power_max_w, c.power_sum_w / len(trial.ids))
-        path_gain = rate_equivalent_path_gain(series, power_w=p_bar, noise_power_w=noise)
-    elif statistic == "mean":
-        path_gain = mean_path_gain(series)
-    else:
-        raise ValueError(f"statistic must be 'rate' or 'mean', got {statistic!r}")
+    path_gain = series_path_gain(
+        series,
+        statistic=statistic,
+        p_max_w=c.power_max_w,
+        p_sum_w=c.power_sum_w,
+        noise_power_w=noise,
+    )
     stats = statistical_gains(path_gain, int(series.shape[-1]))
     t_pilot = pilot_time(
         stats,

@@ -14,15 +14,14 @@ import pytest
 
 from services.allocation.schedule import rates_bps as _rates_bps
 from services.allocation.schedule import spend_budget as _spend_budget
+from services.allocation.statistics import mean_path_gain, rate_equivalent_path_gain
 from services.benchmark.e2e import (
     PLANNED_CHECK_SOLVERS,
     Trial,
     allocation_request,
-    mean_path_gain,
     mission_window_s,
     mu_region,
     planned_gains,
-    rate_equivalent_path_gain,
     receiver_sweep,
     two_timescale,
     upload_window,

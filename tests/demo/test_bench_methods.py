@@ -91,11 +91,8 @@ def test_two_timescale_survives_blocked_snapshots_and_keeps_each_methods_own_set
     # each method keeps what its own statistical decision delivered, or fewer (never a foreign
     # UAV); FairCen's set is what its equal-rate decision delivers
     from services.allocation.service import allocate
-    from services.benchmark.e2e import (
-        allocation_request,
-        rate_equivalent_path_gain,
-        statistical_gains,
-    )
+    from services.allocation.statistics import rate_equivalent_path_gain, statistical_gains
+    from services.benchmark.e2e import allocation_request
 
     by_name = {d["method"]: d for d in details}
     for name, r in res.items():
