@@ -534,12 +534,8 @@ def mission_window_s(trial: Trial) -> float:
     covers exactly the flight (1-s snapshots). So uploads run over the flight's snapshots and
     end with it; a static scenario keeps its collection budget T.
     """
-    ch = trial.scenario.channels
-    if not ch.is_dynamic:
-        return float(trial.comm.collection_time_s)
-    times = np.asarray(ch.times_s, dtype=float)
-    step = float(times[1] - times[0]) if times.size > 1 else 1.0
-    return float(times[-1] + step)
+    span = trial.scenario.channels.span_s
+    return float(trial.comm.collection_time_s) if span is None else span
 
 
 def planned_gains(trial: Trial) -> list[np.ndarray]:

@@ -184,16 +184,9 @@ class ScenarioFleet:
         return np.asarray(ch.times_s, dtype=float), np.asarray(ch.h_series)[:, rows]
 
     def flight_window_s(self) -> float | None:
-        """How long a dynamic scenario's channel series lasts (its flight); None if static.
-
-        Snapshot s holds until the next one, the last for one more step.
-        """
+        """How long a dynamic scenario's channel series lasts (its flight); None if static."""
         ch = self.scenario.channels
-        if ch is None or not ch.is_dynamic:
-            return None
-        times = np.asarray(ch.times_s, dtype=float)
-        step = float(times[1] - times[0]) if times.size > 1 else 1.0
-        return float(times[-1] + step)
+        return None if ch is None else ch.span_s
 
     def flight_statistics(
         self,

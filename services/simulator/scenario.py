@@ -237,6 +237,16 @@ class Channels:
     def is_dynamic(self) -> bool:
         return self.h_series is not None
 
+    @property
+    def span_s(self) -> float | None:
+        """How long a dynamic series lasts (the flight): each snapshot holds until the next,
+        the last for one more step. None for a static channel."""
+        if not self.is_dynamic:
+            return None
+        times = np.asarray(self.times_s, dtype=float)
+        step = float(times[1] - times[0]) if times.size > 1 else 1.0
+        return float(times[-1] + step)
+
 
 @dataclass
 class Scenario:
