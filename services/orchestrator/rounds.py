@@ -676,8 +676,9 @@ def fly(ctx: Context) -> int:
     with session_scope(ctx.engine) as s:
         _, det = load(s, ctx.round_id)
         pilot_time_s = float((det.decision or {}).get("pilot_time_s") or 0.0)
-        ids = [u.uav_id for u in uavs_of(s, ctx.round_id)]
-        if not any(u.selected for u in uavs_of(s, ctx.round_id)):
+        uavs = uavs_of(s, ctx.round_id)
+        ids = [u.uav_id for u in uavs]
+        if not any(u.selected for u in uavs):
             return 0
         done = s.scalar(
             select(func.max(RoundChannelUpdate.at_s)).where(
