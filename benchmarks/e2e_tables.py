@@ -51,6 +51,17 @@ def main() -> None:
         default=None,
         help="Town05 exam budget L split as L_k ≈ L·η_k (default: 10 questions per UAV)",
     )
+    p.add_argument(
+        "--town05-pacing",
+        choices=("planned", "flat"),
+        default="planned",
+        help="Town05 fast timescale: pace uploads by the planned channel (default) or evenly",
+    )
+    p.add_argument(
+        "--town05-no-fill",
+        action="store_true",
+        help="MemCen's planned check adds no UAVs without value to its set",
+    )
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     a = p.parse_args()
     if a.merge:
@@ -69,6 +80,8 @@ def main() -> None:
         diagnose=not a.no_diagnose,
         table6_seeds=a.table6_seeds,
         town05_total_questions=a.town05_total_questions,
+        town05_pacing=a.town05_pacing,
+        town05_fill=not a.town05_no_fill,
     )
     config.command = "python benchmarks/e2e_tables.py " + " ".join(sys.argv[1:])
     result = run(a.out, config, say=lambda m: print(m, flush=True))

@@ -24,10 +24,13 @@ from services.allocation.feasibility import min_power_fitting
 from services.allocation.problem import Decision, FloatArray, Instance, make_decision
 from services.allocation.problem import delivered as delivered_mask
 from services.allocation.schedule import (
+    PACINGS,
     POLICIES,
     best_deliverable_subset,
     deliverable_subset,
+    fill_deliverable,
     finished,
+    pacing_horizons_s,
     replay_window,
 )
 from services.errors import InvalidInput
@@ -73,6 +76,8 @@ def check_decision(
     margin: float = DEFAULT_MARGIN,
     policy: str = "eager",
     search: str = "exact",
+    pacing: str = "planned",
+    fill: bool = True,
 ) -> Decision:
     """The decision made deliverable on the planned channel (value and priority η·QoM).
 
@@ -81,6 +86,10 @@ def check_decision(
     (``schedule.deliverable_subset``), UAVs with value that still fit come back. ``search=
     "exact"`` then looks for a more valuable deliverable set among all of them
     (``schedule.best_deliverable_subset``; the repair stands when too many UAVs have value).
+    ``pacing="planned"`` replays each member's rate target against its pacing horizon on this
+    channel (``schedule.pacing_horizons_s``), ``"flat"`` against the time left. ``fill`` then
+    adds UAVs without value, highest η first, while every upload still finishes
+    (``schedule.fill_deliverable``): the objective is indifferent to them, the questions not.
     The returned decision has the minimal powers of the kept set on the request's
     (statistical) gains, and ``diagnostics["planned_check"]`` says what changed and what the
     replay predicts:
@@ -92,6 +101,8 @@ def check_decision(
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
     if search not in SEARCHES:
         raise ValueError(f"search must be one of {SEARCHES}, got {search!r}")
+    if pacing not in PACINGS:
+        raise ValueError(f"pacing must be one of {PACINGS}, got {pacing!r}")
     t0 = time.perf_counter()
     gs, times = validate_series(instance, gains_series, times_s)
     ids = instance.ids
@@ -104,29 +115,49 @@ def check_decision(
         "p_sum_w": instance.p_sum_w,
     }
     window = instance.remaining_time_s
+    horizons = (
+        pacing_horizons_s(
+            gs,
+            times,
+            window,
+            bandwidth_hz=instance.bandwidth_hz,
+            noise_power_w=instance.noise_power_w,
+            p_max_w=instance.p_max_w,
+        )
+        if pacing == "planned"
+        else None
+    )
+    paced = {"policy": policy, "margin": margin, "horizons_s": horizons}
     chosen = decision.selected.copy()
     on_stats = decision.diagnostics.get("delivered", np.flatnonzero(chosen).tolist())
     start = chosen & np.isin(np.arange(instance.k), list(on_stats))
-    keep = deliverable_subset(
-        gs, times, window, start, need, w, w, policy=policy, margin=margin, **radio
-    )
+    keep = deliverable_subset(gs, times, window, start, need, w, w, **paced, **radio)
     searched = "repair"
     if search == "exact":
         exact = best_deliverable_subset(
-            gs, times, window, need, w, w, policy=policy, margin=margin, incumbent=keep, **radio
+            gs, times, window, need, w, w, incumbent=keep, **paced, **radio
         )
         if exact is not None:
             keep, searched = exact, "exact"
-    left, _ = replay_window(gs, times, window, keep, need, w, policy=policy, **radio)
+    filled = np.zeros(instance.k, dtype=bool)
+    if fill:
+        order = [int(i) for i in np.argsort(-instance.eta, kind="stable") if w[i] <= 0]
+        grown = fill_deliverable(gs, times, window, keep, need, order, w, **paced, **radio)
+        filled, keep = grown & ~keep, grown
+    left, _ = replay_window(
+        gs, times, window, keep, need, w, policy=policy, horizons_s=horizons, **radio
+    )
     p, drops = min_power_fitting(instance, keep)
     report = {
         "selected_on_statistics": [ids[i] for i in np.flatnonzero(start)],
         "dropped": [ids[i] for i in np.flatnonzero(start & ~keep)],
-        "added": [ids[i] for i in np.flatnonzero(keep & ~start)],
+        "added": [ids[i] for i in np.flatnonzero(keep & ~start & ~filled)],
+        "filled": [ids[i] for i in np.flatnonzero(filled)],
         "finishes_on_planned": [ids[i] for i in np.flatnonzero(keep & finished(left, need))],
         "planned_left_bits": {ids[i]: float(max(left[i], 0.0)) for i in np.flatnonzero(keep)},
         "margin": float(margin),
         "policy": policy,
+        "pacing": pacing,
         "search": searched,
         "snapshots": len(gs),
         "snapshots_in_window": int(np.sum(times < window)),

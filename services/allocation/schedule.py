@@ -14,18 +14,29 @@ pause, then the lowest-priority ones until the rest fits P_max and P_sum; ``poli
 then spends the leftover budget with one common factor (every SINR rises, uploads run ahead
 while the link is good). It is the rule of ``/allocate/power`` (mode ``min``) followed by that
 scaling, without a request per snapshot.
+
+Pacing. The flat rule spreads what is left evenly over the time that is left, which suits a
+link whose quality holds. A planned trajectory says more: a link that will be blocked for the
+last minute must upload its share before it. :func:`pacing_horizons_s` turns the predicted
+channel into each member's *horizon*, the seconds of link as good as the present one that the
+rest of the window holds (Σ_τ≥t c_k(τ) Δτ / c_k(t), c_k the predicted rate alone at P_max), and
+the replay then asks for remaining bits / horizon instead of remaining / (W − t): more while the
+link is better than what lies ahead, less while it is worse.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from services.allocation.feasibility import min_power_dropping
-from services.allocation.problem import FloatArray
+from services.allocation.problem import FloatArray, Instance
 
 POLICIES = ("eager", "jit")
+PACINGS = ("planned", "flat")
+"""How a member's rate target spreads what is left: by the predicted channel, or evenly."""
 DONE_RTOL = 1e-5
 """An upload counts as finished when less than this share of its bits is missing."""
 
@@ -52,10 +63,65 @@ def rates_bps(
     return bandwidth_hz * np.log2(1.0 + h * power_w / (interference + noise_power_w))
 
 
+def pacing_horizons_s(
+    forecast_series: Sequence[FloatArray],
+    times_s: FloatArray,
+    window_s: float,
+    *,
+    bandwidth_hz: float,
+    noise_power_w: float,
+    p_max_w: float,
+) -> FloatArray:
+    """Per snapshot and UAV (S, K), the seconds of present-quality link left in the window.
+
+    ``forecast_series`` holds the predicted (K, K) effective gains per snapshot (the planned
+    channel); only their diagonals matter: c_k(t) = B log2(1 + H_k(t) P_max / σ²) is what the
+    link could carry alone. The horizon at t is Σ_τ≥t c_k(τ) Δτ / c_k(t), at least the snapshot's
+    own span: equal to W − t on a steady link, shorter before a blockage, longer during one.
+    """
+    times = np.asarray(times_s, dtype=float)
+    h = np.array([np.diag(np.asarray(g, dtype=float)) for g in forecast_series])
+    cap = bandwidth_hz * np.log2(1.0 + h * p_max_w / noise_power_w)
+    ends = np.minimum(np.append(times[1:], window_s), window_s)
+    spans = np.clip(ends - times, 0.0, None)
+    ahead = np.cumsum((cap * spans[:, None])[::-1], axis=0)[::-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        horizon = np.where(cap > 0, ahead / cap, np.inf)
+    return np.maximum(horizon, spans[:, None])
+
+
+def horizon_at(horizons_s: FloatArray, times_s: FloatArray, at_s: float) -> FloatArray:
+    """The pacing horizons (K,) at time ``at_s`` of the window, from :func:`pacing_horizons_s`.
+
+    Within a snapshot the link is the snapshot's, so the horizon shrinks one second a second;
+    before the first snapshot the first one's holds. Never below a millisecond.
+    """
+    times = np.asarray(times_s, dtype=float)
+    s = max(int(np.searchsorted(times, at_s, side="right")) - 1, 0)
+    into = max(float(at_s) - float(times[s]), 0.0)
+    return np.maximum(np.asarray(horizons_s, dtype=float)[s] - into, 1e-3)
+
+
+def paced(instance: Instance, horizons_s: dict[int, float]) -> Instance:
+    """The instance whose rate targets are paced: remaining bits / horizon for the given UAVs.
+
+    Its payloads grow or shrink so that λ_k = (S_k − S̃_k) / (horizon_k B) while the window
+    (and so every other quantity) stays the request's, and every feasibility test, power rule
+    and ``feasible`` flag then reads the paced targets. ``horizons_s`` maps instance indices.
+    """
+    if not horizons_s:
+        return instance
+    scale = np.ones(instance.k)
+    for i, h in horizons_s.items():
+        scale[i] = instance.remaining_time_s / float(h)
+    need = instance.payload_bits - instance.pilot_bits
+    return replace(instance, payload_bits=instance.pilot_bits + need * scale)
+
+
 def snapshot_powers(
     gains: FloatArray,
     left_bits: FloatArray,
-    remaining_s: float,
+    remaining_s: float | FloatArray,
     active: FloatArray,
     priority: FloatArray,
     *,
@@ -69,11 +135,14 @@ def snapshot_powers(
 
     ``active`` (K,) bool are the members still uploading; ``priority`` (K,) orders who pauses
     first when the snapshot cannot carry them all (lowest first, after the hopeless ones).
+    ``remaining_s`` is the time left, or per member (K,) its pacing horizon.
     """
     keep = np.asarray(active, dtype=bool)
     if not keep.any():
         return np.zeros(len(left_bits))
-    lam = np.where(keep, np.maximum(left_bits, 0.0), 0.0) / (remaining_s * bandwidth_hz)
+    lam = np.where(keep, np.maximum(left_bits, 0.0), 0.0) / (
+        np.asarray(remaining_s, dtype=float) * bandwidth_hz
+    )
     with np.errstate(over="ignore"):
         gamma = np.expm1(lam * np.log(2.0))
     p, _ = min_power_dropping(
@@ -103,12 +172,14 @@ def replay_window(
     p_max_w: float,
     p_sum_w: float,
     policy: str = "eager",
+    horizons_s: FloatArray | None = None,
 ) -> tuple[FloatArray, list[float]]:
     """Run the fast timescale over one window: bits still missing (K,), sum rate per step.
 
     ``gains_series`` holds one (K, K) effective-gain matrix per snapshot, snapshot s holding
     from ``times_s[s]`` to the next (the last to ``window_s``); ``selected`` (K,) bool is the
-    fixed set. Bits integrate each snapshot's rate over its span.
+    fixed set. Bits integrate each snapshot's rate over its span. ``horizons_s`` (S, K), from
+    :func:`pacing_horizons_s`, paces each member by the planned channel; None paces evenly.
     """
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
@@ -130,7 +201,7 @@ def replay_window(
         p = snapshot_powers(
             g,
             left,
-            float(window_s - t_now),
+            float(window_s - t_now) if horizons_s is None else np.asarray(horizons_s)[s],
             active,
             prio,
             bandwidth_hz=bandwidth_hz,
@@ -158,12 +229,21 @@ def _replayer(
     priority: FloatArray,
     policy: str,
     radio: dict[str, float],
+    horizons_s: FloatArray | None,
 ) -> Callable[[FloatArray], FloatArray]:
     """``mask → bits still missing`` over one window: the replay both set searches repeat."""
 
     def left_of(mask: FloatArray) -> FloatArray:
         left, _ = replay_window(
-            gains_series, times_s, window_s, mask, need_bits, priority, policy=policy, **radio
+            gains_series,
+            times_s,
+            window_s,
+            mask,
+            need_bits,
+            priority,
+            policy=policy,
+            horizons_s=horizons_s,
+            **radio,
         )
         return left
 
@@ -185,6 +265,7 @@ def deliverable_subset(
     p_sum_w: float,
     policy: str = "eager",
     margin: float = 0.05,
+    horizons_s: FloatArray | None = None,
 ) -> FloatArray:
     """A set (K,) bool close to ``selected`` whose every upload finishes on this channel.
 
@@ -196,7 +277,8 @@ def deliverable_subset(
     ``value`` of finished uploads; on a tie the least valuable member goes (a zero-value upload
     that only takes power first, not the valuable late one whose removal merely hides its
     missing bits), then the one leaving the fewest missing bits. Then add each left-out UAV
-    with positive value, best first, if everyone still finishes.
+    with positive value, best first, if everyone still finishes. ``horizons_s``: as in
+    :func:`replay_window`.
     """
     val = np.asarray(value, dtype=float)
     padded = np.asarray(need_bits, dtype=float) * (1.0 + margin)
@@ -206,7 +288,9 @@ def deliverable_subset(
         "p_max_w": p_max_w,
         "p_sum_w": p_sum_w,
     }
-    left_of = _replayer(gains_series, times_s, window_s, padded, priority, policy, radio)
+    left_of = _replayer(
+        gains_series, times_s, window_s, padded, priority, policy, radio, horizons_s
+    )
 
     def replay(mask: FloatArray) -> tuple[float, float, FloatArray]:
         left = left_of(mask)
@@ -238,6 +322,53 @@ def deliverable_subset(
     return members
 
 
+def fill_deliverable(
+    gains_series: Sequence[FloatArray],
+    times_s: FloatArray,
+    window_s: float,
+    selected: FloatArray,
+    need_bits: FloatArray,
+    order: Sequence[int],
+    priority: FloatArray,
+    *,
+    bandwidth_hz: float,
+    noise_power_w: float,
+    p_max_w: float,
+    p_sum_w: float,
+    policy: str = "eager",
+    margin: float = 0.05,
+    horizons_s: FloatArray | None = None,
+) -> FloatArray:
+    """``selected`` (K,) bool plus each UAV of ``order`` whose addition lets everyone finish.
+
+    For the capacity a deliverable set leaves: an upload the objective values at zero adds
+    nothing to it, yet more memory can only help the questions (an exam samples a few pilot
+    frames and can miss what a UAV holds). Taken one at a time in ``order``, each kept only if
+    every member, old and new, still finishes with payloads padded by ``margin``; with
+    ``priority`` zero for them they are also the first to pause when a snapshot cannot carry
+    the set.
+    """
+    padded = np.asarray(need_bits, dtype=float) * (1.0 + margin)
+    radio = {
+        "bandwidth_hz": bandwidth_hz,
+        "noise_power_w": noise_power_w,
+        "p_max_w": p_max_w,
+        "p_sum_w": p_sum_w,
+    }
+    left_of = _replayer(
+        gains_series, times_s, window_s, padded, priority, policy, radio, horizons_s
+    )
+    members = np.asarray(selected, dtype=bool).copy()
+    for i in order:
+        if members[i]:
+            continue
+        trial = members.copy()
+        trial[i] = True
+        if finished(left_of(trial), padded)[trial].all():
+            members = trial
+    return members
+
+
 def best_deliverable_subset(
     gains_series: Sequence[FloatArray],
     times_s: FloatArray,
@@ -252,6 +383,7 @@ def best_deliverable_subset(
     p_sum_w: float,
     policy: str = "eager",
     margin: float = 0.05,
+    horizons_s: FloatArray | None = None,
     incumbent: FloatArray | None = None,
     max_candidates: int = 14,
     max_replays: int = 4096,
@@ -281,7 +413,9 @@ def best_deliverable_subset(
         "p_max_w": p_max_w,
         "p_sum_w": p_sum_w,
     }
-    left_of = _replayer(gains_series, times_s, window_s, padded, priority, policy, radio)
+    left_of = _replayer(
+        gains_series, times_s, window_s, padded, priority, policy, radio, horizons_s
+    )
 
     def fits(members: tuple[int, ...]) -> bool:
         replays[0] += 1
@@ -324,7 +458,11 @@ def best_deliverable_subset(
 __all__ = [
     "best_deliverable_subset",
     "deliverable_subset",
+    "fill_deliverable",
     "finished",
+    "horizon_at",
+    "paced",
+    "pacing_horizons_s",
     "rates_bps",
     "replay_window",
     "snapshot_powers",

@@ -120,6 +120,22 @@ class PlannedChannel(BaseModel):
         default="eager",
         description="Fast-timescale rule replayed: eager spends the leftover budget, jit not.",
     )
+    pacing: Literal["planned", "flat"] = Field(
+        default="planned",
+        description=(
+            "How the replayed fast timescale spreads each remaining payload: planned asks for "
+            "more while a link is better than what the plan holds ahead of it (its pacing "
+            "horizon), flat for an even share of the time left."
+        ),
+    )
+    fill: bool = Field(
+        default=True,
+        description=(
+            "After the search, add UAVs without value (η·QoM = 0), highest η first, while "
+            "every upload still finishes: the objective is indifferent to them, the questions "
+            "are not (an exam of a few pilot frames can miss what a UAV holds)."
+        ),
+    )
     search: Literal["repair", "exact"] = Field(
         default="exact",
         description=(
@@ -200,6 +216,10 @@ class AllocateRequest(BaseModel):
     )
 
 
+MAX_HORIZONS = 10_000
+"""At most one pacing horizon per UAV of the largest allowed request."""
+
+
 class PowerRequest(AllocateRequest):
     """Two-timescale re-allocation: the selected set is fixed, the channel is new."""
 
@@ -218,6 +238,17 @@ class PowerRequest(AllocateRequest):
             "scaled by one common factor until P_sum or a P_max binds (every SINR rises, "
             "uploads run ahead while the link is good)."
         ),
+    )
+    horizon_s: dict[str, Annotated[float, Field(gt=0, allow_inf_nan=False)]] | None = Field(
+        default=None,
+        max_length=MAX_HORIZONS,
+        description=(
+            "Pacing, per selected UAV: the seconds of link as good as the present one that "
+            "the rest of the window holds on the planned channel. Its rate target becomes "
+            "remaining bits / horizon instead of / the time left (rounds send it when their "
+            "pacing is planned)."
+        ),
+        examples=[{"uav-01": 42.0}],
     )
 
 

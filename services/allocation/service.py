@@ -203,6 +203,8 @@ def allocate(req: AllocateRequest, settings: Settings | None = None) -> Allocate
             margin=req.planned.margin,
             policy=req.planned.policy,
             search=req.planned.search,
+            pacing=req.planned.pacing,
+            fill=req.planned.fill,
         )
     return to_response(instance, decision)
 
@@ -221,7 +223,9 @@ def allocate_power(req: PowerRequest, settings: Settings | None = None) -> Alloc
 
     If the set no longer fits, the lowest-weight members are dropped until it does; the
     response keeps the requested set as `selected`, reports `feasible: false` and names the
-    dropped UAVs in diagnostics, so the fleet manager decides.
+    dropped UAVs in diagnostics, so the fleet manager decides. ``horizon_s`` paces members by
+    the planned channel (``schedule.paced``): their targets, and ``feasible``, are the paced
+    ones.
     """
     t0 = time.perf_counter()
     _no_planned(req, "/allocate/power")
@@ -236,6 +240,16 @@ def allocate_power(req: PowerRequest, settings: Settings | None = None) -> Alloc
         raise InvalidInput("selected: duplicate UAV ids", details={"field": "selected"})
     mask = np.zeros(instance.k, dtype=bool)
     mask[[index[u] for u in req.selected]] = True
+    if req.horizon_s:
+        from services.allocation.schedule import paced
+
+        strays = sorted(set(req.horizon_s) - set(req.selected))
+        if strays:
+            raise InvalidInput(
+                f"horizon_s: {strays} are not in selected",
+                details={"field": "horizon_s", "ids": strays},
+            )
+        instance = paced(instance, {index[u]: h for u, h in req.horizon_s.items()})
     p, drops = min_power_fitting(instance, mask)
     keep = mask.copy()
     keep[drops] = False

@@ -580,9 +580,11 @@ def upload_window(
     priority: dict[str, float],
     noise_power_w: float,
     policy: str = "eager",
+    horizons_s: np.ndarray | None = None,
 ) -> tuple[dict[str, float], list[float]]:
     """The fast timescale over the trial's upload window (``services.allocation.schedule``):
-    bits still missing per UAV, and the sum rate of each snapshot."""
+    bits still missing per UAV, and the sum rate of each snapshot. ``horizons_s`` (S, K)
+    paces each member by the planned channel (``schedule.pacing_horizons_s``)."""
     from services.allocation.schedule import replay_window
 
     left, sums = replay_window(
@@ -593,6 +595,7 @@ def upload_window(
         _vec(trial, need),
         _vec(trial, priority),
         policy=policy,
+        horizons_s=horizons_s,
         **_radio(trial, noise_power_w),
     )
     return dict(zip(trial.ids, left.tolist(), strict=True)), sums
@@ -610,6 +613,8 @@ def two_timescale(
     statistic: str = "rate",
     search: str = "exact",
     margin: float | None = None,
+    pacing: str = "planned",
+    fill: bool = True,
 ) -> list[MethodResult]:
     """Select from channel statistics before the flight, re-allocate power during it.
 
@@ -633,13 +638,21 @@ def two_timescale(
     (``services.allocation.planned``): the deadline is a constraint of MemCen's problem, and
     on a dynamic channel one statistic per link cannot check it. The baselines keep the set their
     own objective picks, as the paper runs them.
+
+    ``pacing="planned"`` (default) spreads each member's remaining bits by the planned channel,
+    for every method alike: the server knows every UAV's planned trajectory, so a link that
+    will be blocked late uploads its share before (``schedule.pacing_horizons_s``); ``"flat"``
+    asks for remaining / (W − t). MemCen's planned check replays the same pacing; ``fill``
+    lets it add UAVs without value while everyone still finishes (``planned.fill``).
     """
     from services.allocation.problem import pilot_time
-    from services.allocation.schedule import POLICIES
+    from services.allocation.schedule import PACINGS, POLICIES, pacing_horizons_s
     from services.allocation.service import allocate
 
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    if pacing not in PACINGS:
+        raise ValueError(f"pacing must be one of {PACINGS}, got {pacing!r}")
     sc, c = trial.scenario, trial.comm
     noise = float(noise_power_w or c.noise_power_w)
     ch = sc.channels
@@ -664,15 +677,30 @@ def two_timescale(
         p_sum_w=c.power_sum_w,
     )
     snapshot_gains = [gains_of(series[s], c.receiver, noise) for s in range(len(times))]
+    plan = planned_gains(trial) if ch.is_dynamic else None
+    horizons = (
+        pacing_horizons_s(
+            plan,
+            times,
+            window,
+            bandwidth_hz=c.bandwidth_hz,
+            noise_power_w=noise,
+            p_max_w=c.power_max_w,
+        )
+        if plan is not None and pacing == "planned"
+        else None
+    )
     planned = (
         {
             "times_s": times.tolist(),
-            "gains": [g.tolist() for g in planned_gains(trial)],
+            "gains": [g.tolist() for g in plan],
             "policy": policy,
+            "pacing": pacing,
+            "fill": fill,
             "search": search,
             **({"margin": margin} if margin is not None else {}),
         }
-        if ch.is_dynamic
+        if plan is not None
         else None
     )
     need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
@@ -706,6 +734,7 @@ def two_timescale(
             priority=prio,
             noise_power_w=noise,
             policy=policy,
+            horizons_s=horizons,
         )
         complete = [u for u in sel if left[u] <= need[u] * 1e-5]
         r = MethodResult(

@@ -64,6 +64,9 @@ class Config:
     table6_seeds: int | None = None  # Table VI's 1000/1500 rows; default: Town05 seeds
     # Town05's exam: None = L_k = 10 per UAV; L = the paper's split L_k ≈ L·η_k (eq. gae)
     town05_total_questions: int | None = None
+    # Town05's fast timescale: pace each upload by the planned channel, or evenly ("flat")
+    town05_pacing: str = "planned"
+    town05_fill: bool = True  # MemCen's planned check adds UAVs without value that still fit
     command: str = ""  # the command line, written into the header
 
     @property
@@ -86,6 +89,8 @@ class Config:
         diagnose: bool = True,
         table6_seeds: int | None = None,
         town05_total_questions: int | None = None,
+        town05_pacing: str = "planned",
+        town05_fill: bool = True,
     ) -> Config:
         c = cls(
             quick=quick,
@@ -94,6 +99,8 @@ class Config:
             diagnose=diagnose,
             table6_seeds=table6_seeds,
             town05_total_questions=town05_total_questions,
+            town05_pacing=town05_pacing,
+            town05_fill=town05_fill,
         )
         if quick:  # fewer seeds only: shorter flights would make every upload feasible
             c.seeds = 2
@@ -385,7 +392,13 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
             t1 = time.perf_counter()
             methods = TOWN05_METHODS if w == fw else (("MemCen", "pso"),)
             details: list[dict[str, Any]] = []
-            res = two_timescale(trial, methods=methods, details=details)
+            res = two_timescale(
+                trial,
+                methods=methods,
+                details=details,
+                pacing=config.town05_pacing,
+                fill=config.town05_fill,
+            )
             if w == fw:  # Table V's rows only: Table VI keeps no details
                 for r, d in zip(res, details, strict=True):
                     d["scene_accuracy"] = trial.ask(list(trial.m0) + r.selected, "scene")[0]
@@ -783,7 +796,14 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             "(the mean gain overstates a blocked link's throughput by Jensen; it made the "
             "slow-timescale sets supersets of what could finish). Fast timescale, the same for "
             "every method: finished members stop; the others get minimal powers for "
-            "remaining / (W − t), then the leftover budget is spent with one common scale "
+            + (
+                "remaining / h, h the member's pacing horizon on the planned channel (the "
+                "seconds of link as good as the present one that the rest of the flight holds: "
+                "a link blocked late sends its share first, one blocked now waits), "
+                if config.town05_pacing == "planned"
+                else "remaining / (W − t) (paced evenly), "
+            )
+            + "then the leftover budget is spent with one common scale "
             "factor (each SINR rises, uploads run ahead while the link is good). A snapshot "
             "that cannot carry the set pauses members it cannot serve alone, then each "
             "method's own lowest-priority ones. An upload short of its payload at the end of "
@@ -793,7 +813,13 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             "(distance and blockage known, fading at its mean; `/allocate` with `planned`): "
             "members that would not finish are dropped and others added back while all still "
             "finish, then an exact search over the UAVs with value keeps the most valuable set "
-            "that finishes; the baselines keep the set their own objective picks.",
+            "that finishes"
+            + (
+                ", and UAVs without value (QoM 0) join, highest η first, while all still finish"
+                if config.town05_fill
+                else ""
+            )
+            + "; the baselines keep the set their own objective picks.",
             "",
             "Questions: the rescue mission's (10 presence with absent-object negatives, 10 "
             "where, 10 which, 10 when, about the five rescue targets), since the paper's "
@@ -863,6 +889,8 @@ def write(out_dir: Path, c: Collected, config: Config) -> dict[str, Any]:
             "tables": list(config.tables),
             "table6_seeds": config.table6_seeds,
             "town05_total_questions": config.town05_total_questions,
+            "town05_pacing": config.town05_pacing,
+            "town05_fill": config.town05_fill,
             "command": config.command,
         },
         "timings_s": c.timings,
@@ -965,6 +993,9 @@ def merge(out_dir: Path, paths: Sequence[Path], *, name: str | None = None) -> d
         tables=tuple(sorted({t for _, k in parts for t in k.get("tables", [])})),
         name=name,
         command=" + ".join(k.get("command", "") for _, k in parts if k.get("command")),
+        # runs from before these options paced evenly and filled nothing
+        town05_pacing=parts[0][1].get("town05_pacing", "flat") if parts else "planned",
+        town05_fill=bool(parts[0][1].get("town05_fill", False)) if parts else True,
     )
     return write(out_dir, c, cfg)
 

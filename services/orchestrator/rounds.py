@@ -469,8 +469,6 @@ def slow_timescale_channel(ctx: Context, uav_ids: list[str]) -> tuple[list, dict
     statistics are MRC's expectations (N·g_k on the diagonal, g_j off it); IRC only does
     better. Other channels: the given gains or vectors, and the given ``channel.planned``.
     """
-    from services.allocation.statistics import statistical_gains
-
     ch = ctx.params.get("channel") or {"source": "scenario"}
     statistic = ch.get("statistic") or "rate"
     if ch.get("source") == "scenario" and ctx.fleet is not None and statistic != "snapshot":
@@ -483,24 +481,74 @@ def slow_timescale_channel(ctx: Context, uav_ids: list[str]) -> tuple[list, dict
             noise_power_w=float(b["noise_power_w"]),
         )
         if gains is not None:
-            planned = None
-            if ch.get("planned_check", True):
-                times, h = ctx.fleet.channel_series(uav_ids)
-                g = ctx.fleet.planned_path_gains(uav_ids)
-                n = int(h.shape[-1])
-                planned = {
-                    "times_s": times.tolist(),
-                    "gains": [statistical_gains(g[s], n).tolist() for s in range(g.shape[0])],
-                }
+            planned = planned_channel(ctx, ch, uav_ids) if ch.get("planned_check", True) else None
             return gains.tolist(), _with_policy(ctx, planned)
     return channel_gains(ctx, uav_ids), _with_policy(ctx, ch.get("planned"))
 
 
+def planned_channel(ctx: Context, channel: dict[str, Any], uav_ids: list[str]) -> dict | None:
+    """The channel the planned trajectories predict: ``{times_s, gains: S×K×K}`` or None.
+
+    A dynamic scenario source predicts it itself (distance and blockage along the planned
+    flight, fading at its mean: MRC's N·g_k(t) on the diagonal, g_j(t) off it); an external
+    fleet may have sent one as ``channel.planned`` (rows in the round's candidate order).
+    """
+    from services.allocation.statistics import statistical_gains
+
+    if channel.get("source") == "scenario":
+        if ctx.fleet is None:
+            return None
+        series = ctx.fleet.channel_series(uav_ids)
+        g = ctx.fleet.planned_path_gains(uav_ids)
+        if series is None or g is None:
+            return None
+        n = int(series[1].shape[-1])
+        return {
+            "times_s": series[0].tolist(),
+            "gains": [statistical_gains(g[s], n).tolist() for s in range(g.shape[0])],
+        }
+    planned = channel.get("planned")
+    return None if planned is None else {k: planned[k] for k in ("times_s", "gains")}
+
+
 def _with_policy(ctx: Context, planned: dict | None) -> dict | None:
-    """The planned check replays the round's own fast-timescale rule."""
+    """The planned check replays the round's own fast-timescale rule and pacing."""
     if planned is None:
         return None
-    return {**planned, "policy": ctx.params.get("fast_timescale") or "eager"}
+    return {
+        **planned,
+        "policy": ctx.params.get("fast_timescale") or "eager",
+        "pacing": ctx.params.get("pacing") or "planned",
+    }
+
+
+def pacing_horizons(
+    ctx: Context, channel: dict[str, Any], uav_ids: list[str], *, mission_s: float, window_s: float
+) -> list[float] | None:
+    """Each candidate's pacing horizon at ``mission_s`` of the ``window_s`` upload window.
+
+    None when the round paces evenly or has no planned channel; otherwise what
+    ``schedule.pacing_horizons_s`` reads off the plan the selection was checked on, so the
+    realised flight follows the rule the check replayed.
+    """
+    from services.allocation.schedule import horizon_at, pacing_horizons_s
+
+    if (ctx.params.get("pacing") or "planned") != "planned":
+        return None
+    plan = planned_channel(ctx, channel, uav_ids)
+    if plan is None:
+        return None
+    b = ctx.params["budgets"]
+    times = np.asarray(plan["times_s"], dtype=float)
+    horizons = pacing_horizons_s(
+        [np.asarray(g, dtype=float) for g in plan["gains"]],
+        times,
+        window_s,
+        bandwidth_hz=float(b["bandwidth_hz"]),
+        noise_power_w=float(b["noise_power_w"]),
+        p_max_w=float(b["p_max_w"]),
+    )
+    return horizon_at(horizons, times, mission_s).tolist()
 
 
 def allocation_body(
@@ -900,10 +948,12 @@ def update_channel(
     """Fast time scale: re-allocate power for new channel state with the selected set fixed.
 
     Allowed while the upload window is open (allocated, uploads_requested). The result says
-    which selected UAVs can no longer finish by the deadline (``at_risk``); they are reported
-    ``incomplete`` when their upload ends. The powers follow the round's ``fast_timescale``:
-    ``eager`` spends the budget left after the minimal powers (``/allocate/power`` mode
-    ``eager``), ``jit`` keeps the minimal ones (mode ``min``). ``fleet`` spares a scenario
+    which selected UAVs can no longer finish by the deadline (``at_risk``; for a member paced by
+    the planned channel, what it has sent plus this rate over its pacing horizon falls short);
+    they are reported ``incomplete`` when their upload ends. The powers follow the round's
+    ``fast_timescale``: ``eager`` spends the budget left after the minimal powers
+    (``/allocate/power`` mode ``eager``), ``jit`` keeps the minimal ones (mode ``min``); its
+    ``pacing`` sends each member's horizon on the planned channel. ``fleet`` spares a scenario
     source reloading its directory on every update.
     """
     with session_scope(engine) as s:
@@ -960,6 +1010,15 @@ def update_channel(
             row["pilot_bits"] = float(min(row["payload_bits"], u.pilot_bits + done))
         body["deadline_s"] = max(remaining_s, 1e-3) + pilot_time_s
         body["mode"] = "min" if params.get("fast_timescale") == "jit" else "eager"
+        horizons = pacing_horizons(
+            ctx,
+            params.get("channel") or {"source": "scenario"},
+            [u.uav_id for u in uavs],
+            mission_s=max(at_s - pilot_time_s, 0.0),
+            window_s=float(budgets["deadline_s"]) - pilot_time_s,
+        )
+        if horizons is not None:
+            body["horizon_s"] = {u.uav_id: horizons[u.position] for u in sel}
     result = clients.allocation.allocate_power(body)
     rate = result.get("rate_bps") or {}
     power = result.get("power_w") or {}
@@ -979,15 +1038,21 @@ def update_channel(
                 continue
             u.power_w = float(power.get(u.uav_id, 0.0)) if isinstance(power, dict) else u.power_w
             u.rate_bps = float(rate.get(u.uav_id, 0.0)) if isinstance(rate, dict) else u.rate_bps
+    paced = body.get("horizon_s") or {}
     with session_scope(engine) as s:
         for u in [x for x in uavs_of(s, round_id) if x.selected]:
-            bits = deliverable_bits(
-                engine,
-                round_id,
-                u,
-                deadline_s=float(budgets["deadline_s"]),
-                pilot_time_s=pilot_time_s,
-            )
+            if u.uav_id in paced:  # the plan's projection: this rate for the horizon's seconds
+                bits = deliverable_bits(
+                    engine, round_id, u, deadline_s=at_s, pilot_time_s=pilot_time_s
+                ) + float(rate.get(u.uav_id, 0.0)) * float(paced[u.uav_id])
+            else:
+                bits = deliverable_bits(
+                    engine,
+                    round_id,
+                    u,
+                    deadline_s=float(budgets["deadline_s"]),
+                    pilot_time_s=pilot_time_s,
+                )
             if bits < (u.payload_bits - u.pilot_bits) * (1.0 - RATE_SLACK):
                 at_risk.append(u.uav_id)
     return {

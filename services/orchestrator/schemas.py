@@ -199,6 +199,15 @@ class RoundCreate(BaseModel):
             "minimal ones; the planned-channel check replays the same rule"
         ),
     )
+    pacing: Literal["planned", "flat"] = Field(
+        "planned",
+        description=(
+            "how each update spreads what is left of an upload, when the round has a planned "
+            "channel: planned asks for more while a link is better than what its plan holds "
+            "ahead (a link blocked late uploads its share first), flat for an even share of "
+            "the time left; the planned-channel check replays the same pacing"
+        ),
+    )
     auto_close: bool = True
     start: bool = Field(True, description="drive the round in the background right away")
 

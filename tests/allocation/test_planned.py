@@ -133,3 +133,54 @@ def test_only_allocate_takes_a_planned_channel(allocation_url: str, path: str) -
     r = post(allocation_url, body, path)
     assert r.status_code == 422, r.text
     assert "planned" in r.json()["error"]["message"]
+
+
+def test_planned_pacing_keeps_an_upload_that_front_loads_before_its_blockage(
+    allocation_url: str,
+) -> None:
+    # blocked from 300 s on, minimal powers: spread evenly over the window uav-02 has sent
+    # half its payload by then; paced by the plan it sends it all before the blockage
+    out = {}
+    for pacing in ("flat", "planned"):
+        plan = {**planned(300.0), "policy": "jit", "pacing": pacing}
+        r = post(allocation_url, {**EXAMPLE_REQUEST, "planned": plan})
+        assert r.status_code == 200, r.text
+        out[pacing] = r.json()
+        assert out[pacing]["diagnostics"]["planned_check"]["pacing"] == pacing
+    assert out["flat"]["selected"] == ["uav-01"]
+    assert sorted(out["planned"]["selected"]) == ["uav-01", "uav-02"]
+    r = post(allocation_url, {**EXAMPLE_REQUEST, "planned": {**planned(), "pacing": "late"}})
+    assert r.status_code == 422 and "pacing" in r.text
+
+
+def _with_a_zero_value_uav() -> tuple[dict, list]:
+    """The example plus uav-03 at QoM 0 on a steady link like uav-01's."""
+    body = copy.deepcopy(EXAMPLE_REQUEST)
+    body["uavs"].append(
+        {"id": "uav-03", "qom": 0.0, "eta": 0.5, "payload_bits": 1.68e9, "pilot_bits": 1.6e7}
+    )
+    g = np.array(body["channel"]["gains"])
+    g3 = np.full((3, 3), g[0, 1])
+    g3[:2, :2] = g
+    g3[2, 2] = g[0, 0]
+    body["channel"]["gains"] = g3.tolist()
+    return {**body, "solver": "exact"}, [g3.tolist()] * len(TIMES)
+
+
+def test_the_fill_adds_uploads_without_value_while_everyone_still_finishes(
+    allocation_url: str,
+) -> None:
+    # the exact solver's set has no zero-value member; the capacity it leaves carries uav-03
+    body, steady = _with_a_zero_value_uav()
+    got = {}
+    for fill in (True, False):
+        plan = {"times_s": TIMES, "gains": steady, "fill": fill}
+        r = post(allocation_url, {**body, "planned": plan})
+        assert r.status_code == 200, r.text
+        got[fill] = r.json()
+    assert sorted(got[False]["selected"]) == ["uav-01", "uav-02"]
+    assert sorted(got[True]["selected"]) == ["uav-01", "uav-02", "uav-03"]
+    check = got[True]["diagnostics"]["planned_check"]
+    assert check["filled"] == ["uav-03"] and check["added"] == []
+    assert sorted(check["finishes_on_planned"]) == ["uav-01", "uav-02", "uav-03"]
+    assert got[True]["objective"] == pytest.approx(got[False]["objective"])

@@ -9,7 +9,11 @@ import pytest
 from services.allocation.schedule import (
     best_deliverable_subset,
     deliverable_subset,
+    fill_deliverable,
     finished,
+    horizon_at,
+    paced,
+    pacing_horizons_s,
     rates_bps,
     replay_window,
     snapshot_powers,
@@ -29,6 +33,30 @@ def _gains(rng: np.random.Generator, k: int, n: int = 64) -> np.ndarray:
     return out
 
 
+def _power_body(g: np.ndarray, left: np.ndarray, qom: np.ndarray, remaining_s: float) -> dict:
+    """A power request (less ``selected``) for one step: payloads ``left`` over the time left."""
+    return {
+        "uavs": [
+            {
+                "id": f"u{i}",
+                "qom": float(qom[i]),
+                "eta": 1.0,
+                "payload_bits": 1e3 + float(left[i]),
+                "pilot_bits": 1e3,
+            }
+            for i in range(len(left))
+        ],
+        "channel": {"gains": g.tolist()},
+        "bandwidth_hz": B,
+        "noise_power_w": NOISE,
+        "deadline_s": 1000.0,
+        "pilot_time_s": 1000.0 - remaining_s,
+        "p_max_w": PMAX,
+        "p_sum_w": PSUM,
+        "solver": "pso",
+    }
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_snapshot_powers_are_the_power_endpoints_minimal_powers(seed: int) -> None:
     # differential: the array rule equals /allocate/power (mode "min") on the same step,
@@ -42,26 +70,7 @@ def test_snapshot_powers_are_the_power_endpoints_minimal_powers(seed: int) -> No
     active[0] = True
     prio = rng.uniform(0, 1, k)
     ids = [f"u{i}" for i in range(k)]
-    body = {
-        "uavs": [
-            {
-                "id": u,
-                "qom": float(prio[i]) + 1e-12,
-                "eta": 1.0,
-                "payload_bits": 1e3 + float(left[i]),
-                "pilot_bits": 1e3,
-            }
-            for i, u in enumerate(ids)
-        ],
-        "channel": {"gains": g.tolist()},
-        "bandwidth_hz": B,
-        "noise_power_w": NOISE,
-        "deadline_s": 1000.0,
-        "pilot_time_s": 1000.0 - remaining,
-        "p_max_w": PMAX,
-        "p_sum_w": PSUM,
-        "solver": "pso",
-    }
+    body = _power_body(g, left, prio + 1e-12, remaining)
     ref = allocate_power(
         PowerRequest(**body, selected=[u for u, a in zip(ids, active, strict=True) if a])
     )
@@ -267,3 +276,127 @@ def test_exact_search_stops_at_its_replay_budget_and_knows_when_everyone_fits() 
     easy = need / 100  # everyone fits: one replay decides
     got = best_deliverable_subset(series, times, 80.0, easy, value, value, max_replays=1, **RADIO)
     assert np.array_equal(got, value > 0)
+
+
+# --- pacing by the planned channel ------------------------------------------------------------
+
+
+def _late_blockage() -> tuple[list[np.ndarray], np.ndarray, dict[str, float]]:
+    """Two links over 20 s, P_sum binding: A (index 0) is blocked (−30 dB) from 10 s on."""
+    radio = dict(bandwidth_hz=1e6, noise_power_w=1e-9, p_max_w=0.1, p_sum_w=0.12)
+    series = []
+    for t in range(20):
+        h_a = 1e-7 if t < 10 else 1e-10
+        series.append(np.array([[h_a, 1e-9], [1e-2 * h_a, 1e-7]]))
+    return series, np.arange(20.0), radio
+
+
+def test_pacing_horizons_follow_the_plan() -> None:
+    series, times, radio = _late_blockage()
+    hz = pacing_horizons_s(series, times, 20.0, **{k: radio[k] for k in radio if k != "p_sum_w"})
+    assert hz.shape == (20, 2)
+    np.testing.assert_allclose(hz[:, 1], 20.0 - times)  # a steady link: the time left
+    assert hz[0, 0] < 10.5 and hz[0, 0] > 10.0  # 10 good seconds, then a trickle
+    np.testing.assert_allclose(hz[10:, 0], 20.0 - times[10:])  # steady again once blocked
+    assert np.all(hz > 0)
+    # within a snapshot the horizon shrinks one second a second
+    np.testing.assert_allclose(horizon_at(hz, times, 3.25), hz[3] - 0.25)
+    np.testing.assert_allclose(horizon_at(hz, times, -1.0), hz[0])
+
+
+@pytest.mark.parametrize("policy", ["eager", "jit"])
+def test_planned_pacing_finishes_an_upload_that_even_pacing_leaves_short(policy: str) -> None:
+    # A must send its 20 Mbit before the blockage; spread evenly over 20 s it sends half of
+    # it by then and the blocked link cannot carry the rest
+    series, times, radio = _late_blockage()
+    need = np.array([20e6, 40e6])
+    both, prio = np.array([True, True]), np.array([1.0, 2.0])
+    flat, _ = replay_window(series, times, 20.0, both, need, prio, policy=policy, **radio)
+    assert not finished(flat, need)[0]
+    hz = pacing_horizons_s(series, times, 20.0, **{k: radio[k] for k in radio if k != "p_sum_w"})
+    left, _ = replay_window(
+        series, times, 20.0, both, need, prio, policy=policy, horizons_s=hz, **radio
+    )
+    assert finished(left, need).all()
+    # and the planned check sees the difference
+    keep = deliverable_subset(series, times, 20.0, both, need, prio, prio, margin=0.0, **radio)
+    assert keep.tolist() == [False, True]
+    keep = deliverable_subset(
+        series, times, 20.0, both, need, prio, prio, margin=0.0, horizons_s=hz, **radio
+    )
+    assert keep.tolist() == [True, True]
+
+
+def test_paced_instance_targets_remaining_bits_over_the_horizon() -> None:
+    from services.allocation.problem import Instance
+
+    inst = Instance(
+        ids=("a", "b"),
+        qom=np.array([0.5, 0.5]),
+        eta=np.array([1.0, 1.0]),
+        payload_bits=np.array([3e9, 3e9]),
+        pilot_bits=np.array([1e9, 1e9]),
+        gains=np.eye(2) * 1e-9,
+        bandwidth_hz=1e7,
+        noise_power_w=1e-10,
+        deadline_s=600.0,
+        p_max_w=0.1,
+        p_sum_w=0.3,
+        pilot_time_s=100.0,
+    )
+    out = paced(inst, {0: 125.0})
+    np.testing.assert_allclose(out.required_rate_bps, [2e9 / 125.0, 2e9 / 500.0])
+    assert out.remaining_time_s == inst.remaining_time_s
+    assert paced(inst, {}) is inst
+
+
+def test_the_power_endpoint_paces_by_the_horizons_it_is_sent() -> None:
+    # differential: /allocate/power with horizon_s is the array rule with per-member horizons
+    rng = np.random.default_rng(7)
+    k = 4
+    g = _gains(rng, k)
+    left = rng.uniform(0.2e9, 1e9, k)
+    hz = rng.uniform(40.0, 160.0, k)
+    ids = [f"u{i}" for i in range(k)]
+    body = {**_power_body(g, left, np.full(k, 0.5), 100.0), "selected": ids}
+    ref = allocate_power(PowerRequest(**body, horizon_s=dict(zip(ids, hz.tolist(), strict=True))))
+    got = snapshot_powers(g, left, hz, np.ones(k, bool), np.ones(k), policy="jit", **RADIO)
+    np.testing.assert_allclose([ref.power_w[u] for u in ids], got, rtol=1e-9, atol=1e-15)
+    flat = allocate_power(PowerRequest(**body))
+    assert [ref.power_w[u] for u in ids] != [flat.power_w[u] for u in ids]
+    from services.errors import InvalidInput
+
+    with pytest.raises(InvalidInput, match="not in selected"):
+        allocate_power(PowerRequest(**{**body, "selected": ids[:2]}, horizon_s={"u3": 10.0}))
+
+
+@pytest.mark.parametrize("bad", [0.0, -5.0, float("nan"), float("inf")])
+def test_a_horizon_must_be_a_positive_finite_number(bad: float) -> None:
+    from pydantic import ValidationError
+
+    from services.errors import InvalidInput
+
+    body = {
+        "uavs": [{"id": "u0", "qom": 0.5, "payload_bits": 1e9}],
+        "channel": {"gains": [[1e-9]]},
+        "selected": ["u0"],
+        "horizon_s": {"u0": bad},
+    }
+    with pytest.raises((ValidationError, InvalidInput), match="horizon_s"):  # both are 422s
+        PowerRequest(**body)
+
+
+def test_the_fill_takes_only_uploads_that_let_everyone_finish() -> None:
+    series, times, radio = _late_blockage()
+    need = np.array([20e6, 40e6])
+    only_b, prio = np.array([False, True]), np.array([0.0, 2.0])
+    # evenly paced, A would miss its deadline beside B: it stays out
+    kept = fill_deliverable(series, times, 20.0, only_b, need, [0], prio, margin=0.0, **radio)
+    assert kept.tolist() == [False, True]
+    hz = pacing_horizons_s(series, times, 20.0, **{k: radio[k] for k in radio if k != "p_sum_w"})
+    kept = fill_deliverable(
+        series, times, 20.0, only_b, need, [0], prio, margin=0.0, horizons_s=hz, **radio
+    )
+    assert kept.tolist() == [True, True]
+    left, _ = replay_window(series, times, 20.0, kept, need, prio, horizons_s=hz, **radio)
+    assert finished(left, need).all()

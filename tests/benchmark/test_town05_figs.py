@@ -117,13 +117,16 @@ def test_planned_check_drops_what_would_miss_the_deadline(town05: Trial, monkeyp
 
     def run() -> dict:
         details: list[dict] = []
-        (r,) = two_timescale(town05, methods=(("MemCen", "pso"),), with_qa=False, details=details)
+        (r,) = two_timescale(
+            town05, methods=(("MemCen", "pso"),), with_qa=False, details=details, pacing="flat"
+        )
         return {"r": r, **details[0]}
 
     checked = run()
     monkeypatch.setattr(e2e, "PLANNED_CHECK_SOLVERS", frozenset())
     unchecked = run()
-    # without the check, a statistics-only set loses uploads in flight on this seed
+    # without the check, a statistics-only set paced evenly loses uploads in flight on this
+    # seed (paced by the plan, as by default, the same set happens to finish)
     assert set(unchecked["slow_set"]) - set(unchecked["complete"])
     assert set(checked["complete"]) == set(checked["slow_set"])
     value = {u: town05.eta[u] * town05.qoms[u] for u in town05.ids}
@@ -148,7 +151,8 @@ def test_planned_check_adds_back_what_still_fits(town05: Trial) -> None:
     )
     instance = build_instance(req)
     empty = make_decision(instance, np.zeros(instance.k, bool), np.zeros(instance.k))
-    out = check_decision(instance, empty, planned, times)  # start empty: only add-backs
+    # start empty, pace evenly, no fill: only the add-backs of UAVs with value
+    out = check_decision(instance, empty, planned, times, pacing="flat", fill=False)
     kept = [u for u, k in zip(town05.ids, out.selected, strict=True) if k]
     assert kept and all(prio[u] > 0 for u in kept)
     assert out.diagnostics["planned_check"]["added"] == kept
@@ -192,16 +196,31 @@ def test_spend_budget_raises_every_sinr_and_respects_both_budgets() -> None:
 
 
 def test_incomplete_uploads_are_dropped(town05: Trial) -> None:
-    # a 20-s window cannot carry a 2.3-Gbit memory on these links: nothing completes
-    res = two_timescale(town05, methods=TOWN05_METHODS, with_qa=False, window_s=20.0)
+    # a 20-s window cannot carry a 2.3-Gbit memory on the links of the UAVs with value: none
+    # completes (MemCen's fill, off here, finds one zero-value UAV near enough to finish)
+    res = two_timescale(town05, methods=TOWN05_METHODS, with_qa=False, window_s=20.0, fill=False)
     assert all(not r.selected for r in res)
-    full = {r.name: r for r in two_timescale(town05, methods=TOWN05_METHODS, with_qa=False)}
+    details: list[dict] = []
+    full = {
+        r.name: r
+        for r in two_timescale(town05, methods=TOWN05_METHODS, with_qa=False, details=details)
+    }
     assert full["MemCen"].selected  # the 200-s window carries some
-    # a link blocked for the whole flight never completes, whoever selects it
+    # what a method flies but does not finish is not in its memory
+    tol = {u: (town05.payload_bits[u] - town05.pilot_bits[u]) * 1e-5 for u in town05.ids}
+    short = 0
+    for d in details:
+        left = d["left_bits"]
+        assert full[d["method"]].selected == [u for u in d["slow_set"] if left[u] <= tol[u]]
+        short += sum(left[u] > tol[u] for u in d["slow_set"])
+    assert short  # and some baseline does lose uploads in flight
+    # paced evenly, a link blocked for the whole flight never completes, whoever selects it
+    # (paced by the plan, the others finish early and it may get the power it needs late)
+    flat = two_timescale(town05, methods=TOWN05_METHODS, with_qa=False, pacing="flat")
     blocked = np.asarray(town05.scenario.channels.blocked_series).all(axis=0)
     never = {town05.scenario.channels.uav_ids[i] for i in np.flatnonzero(blocked)}
     assert never
-    for r in full.values():
+    for r in flat:
         assert not (set(r.selected) & never)
 
 

@@ -166,6 +166,63 @@ def test_a_planned_channel_keeps_memcen_to_uploads_that_finish(live) -> None:
         assert r.status_code == 422 and "3×3" in r.text
 
 
+def test_a_round_paces_its_uploads_by_the_planned_channel(live) -> None:
+    # uav-02 is planned to be blocked from 400 s on. Paced by the plan, its updates ask for
+    # its 3 Gbit over the 400 good seconds (7.5 Mbit/s), and the planned check keeps it; paced
+    # evenly they ask for 3 Gbit / 600 s, so the check must leave it out
+    url, db_url = live
+    times = [0.0, 400.0]
+    snaps = [[[H, 0, 0], [0, H * f, 0], [0, 0, H]] for f in (1.0, 1e-6)]
+    qom = {"uav-01": 0.9, "uav-02": 0.8, "uav-03": 0.1}
+    got = {}
+    with httpx.Client(base_url=url, timeout=30) as c:
+        for pacing in ("planned", "flat"):
+            body = {
+                **BODY,
+                "budgets": {**BODY["budgets"], "p_sum_w": 0.2},  # room for all three
+                "channel": {**BODY["channel"], "planned": {"times_s": times, "gains": snaps}},
+                "pacing": pacing,
+            }
+            r = c.post("/rounds", json=body)
+            assert r.status_code == 202, r.text
+            rid = r.json()["id"]
+            _to_uploads_requested(db_url, rid, qom)
+            got[pacing] = c.get(f"/rounds/{rid}/decision").json()
+            assert c.get(f"/rounds/{rid}").json()["planned_check"]["pacing"] == pacing
+            out = c.post(f"/rounds/{rid}/channel", json={"at_s": 0, "channel": BODY["channel"]})
+            assert out.status_code == 200, out.text
+            got[pacing]["update"] = out.json()
+    assert got["planned"]["selected"] == ["uav-01", "uav-02", "uav-03"]
+    assert got["flat"]["selected"] == ["uav-01", "uav-03"]
+    rate = got["planned"]["update"]["rate_bps"]
+    assert rate["uav-02"] == pytest.approx(3e9 / 400.0, rel=0.01)
+    assert rate["uav-01"] == pytest.approx(3e9 / 600.0, rel=0.01)  # a steady link: even
+    assert got["flat"]["update"]["rate_bps"]["uav-01"] == pytest.approx(rate["uav-01"])
+
+
+def test_a_paced_upload_waiting_out_a_blockage_is_not_at_risk(live) -> None:
+    # uav-02 starts behind a building that the plan says it leaves at 100 s: paced, it sends
+    # little now and its share after; extrapolating today's rate to the deadline would call it
+    # at risk, its plan (this rate over its pacing horizon) does not
+    url, db_url = live
+    times = [0.0, 100.0]
+    snaps = [[[H, 0, 0], [0, H * f, 0], [0, 0, H]] for f in (1e-3, 1.0)]
+    body = {
+        **BODY,
+        "budgets": {**BODY["budgets"], "p_sum_w": 0.2},
+        "channel": {**BODY["channel"], "planned": {"times_s": times, "gains": snaps}},
+    }
+    with httpx.Client(base_url=url, timeout=30) as c:
+        rid = c.post("/rounds", json=body).json()["id"]
+        _to_uploads_requested(db_url, rid, {"uav-01": 0.9, "uav-02": 0.8, "uav-03": 0.1})
+        assert "uav-02" in c.get(f"/rounds/{rid}/decision").json()["selected"]
+        out = c.post(f"/rounds/{rid}/channel", json={"at_s": 0, "channel": {"gains": snaps[0]}})
+        assert out.status_code == 200, out.text
+        out = out.json()
+        assert out["rate_bps"]["uav-02"] < 3e9 / 600.0 / 2  # waiting for its good link
+        assert out["at_risk"] == []
+
+
 def _allocate_scenario_round(
     db_url: str, rid: int, root, pilot_bits: float = 0.0
 ) -> rounds.Context:
