@@ -12,24 +12,26 @@ from typing import Annotated, Any
 import typer
 
 
-def _table(result: Any) -> Any:
+def _table(result: Any, preset: str = "town04") -> Any:
+    """The comparison; the paper column is the table of the preset's town (Town05: Table V)."""
     from rich.table import Table
 
-    from services.demo.evaluation import PAPER_TOWN04
+    from services.demo.evaluation import PAPER_TOWN04, PAPER_TOWN05
 
+    town, papers = ("Town05", PAPER_TOWN05) if preset == "town05" else ("Town04", PAPER_TOWN04)
     t = Table(
         title=f"Round {result.round_id}: {result.questions} questions, M0 = "
         f"{', '.join(result.initial_memory) or '∅'}"
     )
     t.add_column("method")
     t.add_column("QA accuracy", justify="right")
-    t.add_column("paper (Town04)", justify="right", style="dim")
+    t.add_column(f"paper ({town})", justify="right", style="dim")
     t.add_column("sum GAE score", justify="right")
     t.add_column("UAVs", justify="right")
     t.add_column("sum rate (Mbps)", justify="right")
     t.add_column("selected")
     for m in result.methods:
-        paper = PAPER_TOWN04.get(m.name)
+        paper = papers.get(m.name)
         t.add_row(
             m.name,
             "–" if m.qa_accuracy is None else f"{100 * m.qa_accuracy:.1f} %",
@@ -98,7 +100,7 @@ def register(app: typer.Typer) -> None:
             result = run_demo(
                 root, seed=seed, uavs=uavs, frames=frames, preset=preset, solver=solver, hook=hook
             )
-        console.print(_table(result))
+        console.print(_table(result, preset))
         failed = {m.name: m.ask_errors for m in result.methods if m.ask_errors}
         if failed:
             console.print(f"[yellow]/ask calls that failed (scored wrong): {failed}[/yellow]")
