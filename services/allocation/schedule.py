@@ -33,6 +33,7 @@ import numpy as np
 
 from services.allocation.feasibility import min_power_dropping
 from services.allocation.problem import FloatArray, Instance
+from services.errors import InvalidInput
 
 POLICIES = ("eager", "jit")
 PACINGS = ("planned", "flat")
@@ -115,7 +116,14 @@ def paced(instance: Instance, horizons_s: dict[int, float]) -> Instance:
     for i, h in horizons_s.items():
         scale[i] = instance.remaining_time_s / float(h)
     need = instance.payload_bits - instance.pilot_bits
-    return replace(instance, payload_bits=instance.pilot_bits + need * scale)
+    with np.errstate(over="ignore"):
+        payload = instance.pilot_bits + need * scale
+    if not np.all(np.isfinite(payload)):
+        raise InvalidInput(
+            "horizon_s: too short for what is left of the payload (the rate overflows)",
+            details={"field": "horizon_s"},
+        )
+    return replace(instance, payload_bits=payload)
 
 
 def snapshot_powers(

@@ -239,14 +239,14 @@ class PowerRequest(AllocateRequest):
             "uploads run ahead while the link is good)."
         ),
     )
-    horizon_s: dict[str, Annotated[float, Field(gt=0, allow_inf_nan=False)]] | None = Field(
+    horizon_s: dict[str, Annotated[float, Field(ge=1e-3, allow_inf_nan=False)]] | None = Field(
         default=None,
         max_length=MAX_HORIZONS,
         description=(
             "Pacing, per selected UAV: the seconds of link as good as the present one that "
-            "the rest of the window holds on the planned channel. Its rate target becomes "
-            "remaining bits / horizon instead of / the time left (rounds send it when their "
-            "pacing is planned)."
+            "the rest of the window holds on the planned channel, at least a millisecond. Its "
+            "rate target becomes remaining bits / horizon instead of / the time left (rounds "
+            "send it when their pacing is planned)."
         ),
         examples=[{"uav-01": 42.0}],
     )

@@ -328,7 +328,10 @@ def test_planned_pacing_finishes_an_upload_that_even_pacing_leaves_short(policy:
 
 
 def test_paced_instance_targets_remaining_bits_over_the_horizon() -> None:
+    from dataclasses import replace
+
     from services.allocation.problem import Instance
+    from services.errors import InvalidInput
 
     inst = Instance(
         ids=("a", "b"),
@@ -348,6 +351,8 @@ def test_paced_instance_targets_remaining_bits_over_the_horizon() -> None:
     np.testing.assert_allclose(out.required_rate_bps, [2e9 / 125.0, 2e9 / 500.0])
     assert out.remaining_time_s == inst.remaining_time_s
     assert paced(inst, {}) is inst
+    with pytest.raises(InvalidInput, match="horizon_s"):  # a rate past the largest float
+        paced(replace(inst, payload_bits=np.array([1e306, 3e9])), {0: 1e-3})
 
 
 def test_the_power_endpoint_paces_by_the_horizons_it_is_sent() -> None:
@@ -370,7 +375,7 @@ def test_the_power_endpoint_paces_by_the_horizons_it_is_sent() -> None:
         allocate_power(PowerRequest(**{**body, "selected": ids[:2]}, horizon_s={"u3": 10.0}))
 
 
-@pytest.mark.parametrize("bad", [0.0, -5.0, float("nan"), float("inf")])
+@pytest.mark.parametrize("bad", [0.0, -5.0, 1e-300, float("nan"), float("inf")])
 def test_a_horizon_must_be_a_positive_finite_number(bad: float) -> None:
     from pydantic import ValidationError
 
