@@ -320,14 +320,20 @@ def deliverable_subset(
         assert best is not None  # members is non-empty while some member is late
         members[best[2]] = False
         late = best[1]
-    for i in np.argsort(-val, kind="stable"):
-        if members[i] or val[i] <= 0:
-            continue
-        trial = members.copy()
-        trial[i] = True
-        if not replay(trial)[2].any():
-            members = trial
-    return members
+    best_first = [int(i) for i in np.argsort(-val, kind="stable") if val[i] > 0]
+    return fill_deliverable(
+        gains_series,
+        times_s,
+        window_s,
+        members,
+        need_bits,
+        best_first,
+        priority,
+        policy=policy,
+        margin=margin,
+        horizons_s=horizons_s,
+        **radio,
+    )
 
 
 def fill_deliverable(
