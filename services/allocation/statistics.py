@@ -81,31 +81,10 @@ def series_path_gain(
     raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
 
 
-def series_statistic(
-    h_series: FloatArray,
-    *,
-    statistic: str,
-    p_max_w: float,
-    p_sum_w: float,
-    noise_power_w: float,
-) -> FloatArray:
-    """The (K, K) statistical gains of a channel series (S, K, N) by ``statistic``
-    (:func:`series_path_gain`, then :func:`statistical_gains`)."""
-    g = series_path_gain(
-        h_series,
-        statistic=statistic,
-        p_max_w=p_max_w,
-        p_sum_w=p_sum_w,
-        noise_power_w=noise_power_w,
-    )
-    return statistical_gains(g, int(np.shape(h_series)[-1]))
-
-
 __all__ = [
     "STATISTICS",
     "mean_path_gain",
     "rate_equivalent_path_gain",
     "series_path_gain",
-    "series_statistic",
     "statistical_gains",
 ]

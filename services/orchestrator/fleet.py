@@ -199,21 +199,22 @@ class ScenarioFleet:
     ) -> np.ndarray | None:
         """(K, K) gains the slow timescale selects on: ``statistic`` over the flight.
 
-        ``services.allocation.statistics.series_statistic`` of :meth:`channel_series`; None
-        for a static scenario.
+        ``services.allocation.statistics.series_path_gain`` of :meth:`channel_series`, as
+        MRC's expectations (``statistical_gains``); None for a static scenario.
         """
-        from services.allocation.statistics import series_statistic
+        from services.allocation.statistics import series_path_gain, statistical_gains
 
         series = self.channel_series(uav_ids)
         if series is None:
             return None
-        return series_statistic(
+        g = series_path_gain(
             series[1],
             statistic=statistic,
             p_max_w=p_max_w,
             p_sum_w=p_sum_w,
             noise_power_w=noise_power_w,
         )
+        return statistical_gains(g, int(series[1].shape[-1]))
 
     def planned_path_gains(self, uav_ids: list[str]) -> np.ndarray | None:
         """Large-scale gains (S, K) along the planned trajectories; None if static.

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.allocation.statistics import series_statistic
+from services.allocation.statistics import series_path_gain, statistical_gains
 from services.demo.pipeline import simulate
 from services.orchestrator import rounds
 from services.orchestrator.fleet import ScenarioFleet
@@ -48,7 +48,8 @@ def test_a_dynamic_scenario_selects_on_flight_statistics_and_sends_the_plan(town
     uavs = [_Uav(u, i) for i, u in enumerate(ids)]
     body = rounds.allocation_body(ctx, uavs)
     times, h = ctx.fleet.channel_series(ids)
-    want = series_statistic(h, statistic="rate", p_max_w=0.1, p_sum_w=0.3, noise_power_w=1e-13)
+    g = series_path_gain(h, statistic="rate", p_max_w=0.1, p_sum_w=0.3, noise_power_w=1e-13)
+    want = statistical_gains(g, h.shape[-1])
     np.testing.assert_allclose(np.array(body["channel"]["gains"]), want, rtol=1e-12)
     # not the take-off snapshot: the statistic sees the blocked seconds
     snap = np.array(rounds.channel_gains(ctx, ids))
