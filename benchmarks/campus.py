@@ -127,12 +127,16 @@ def _env_run(
     timings = {"load_avg_1min_start": os.getloadavg()[0]}
     t0 = time.perf_counter()
     env = Env.start(work)
+    timings["stack_start_s"] = time.perf_counter() - t0
     try:
         res = body(env)
     finally:
         env.stop()
         shutil.rmtree(work, ignore_errors=True)
     timings["total_s"] = time.perf_counter() - t0
+    timings["captions_embedded"] = float(env.encoder.stats["encoded"])
+    timings["caption_lookups"] = float(env.encoder.stats["texts"])
+    timings["embedding_s"] = env.encoder.stats["encode_s"]
     timings["load_avg_1min_end"] = os.getloadavg()[0]
     say(f"campus bench done in {timings['total_s'] / 60:.1f} min")
     return res, timings
@@ -149,9 +153,13 @@ def table7_trial(env: Env, seed: int, config: CampusConfig, say: Say) -> dict[st
     try:
         cand = candidates_of(trial, config.candidates)
         details: list[dict[str, Any]] = []
+        t0 = time.perf_counter()
         rows = two_timescale(cand, methods=CAMPUS_METHODS, with_qa=False, details=details)
+        trial.timings_s["methods"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
         for r in rows:
             score_memory(trial, r)
+        trial.timings_s["qa"] = time.perf_counter() - t0
         return {
             "seed": seed,
             "m0": list(trial.m0),
@@ -184,6 +192,25 @@ def run_table7(out_dir: Path, config: CampusConfig, *, say: Say = print) -> dict
 
     _, timings = _env_run(out_dir, config, body, say)
     return _write_table7(out_dir, trials, config, timings)
+
+
+def _time_line(trials: Sequence[dict[str, Any]], timings: dict[str, float]) -> list[str]:
+    """Where the run's time went: stack start, embedding, and each trial phase summed."""
+    phases: dict[str, float] = {}
+    for t in trials:
+        for k, v in t.get("timings_s", {}).items():
+            phases[k] = phases.get(k, 0.0) + float(v)
+    if not phases:
+        return []
+    parts = [f"stack start {timings['stack_start_s']:.0f} s"] if "stack_start_s" in timings else []
+    parts += [f"{k} {v:.0f} s" for k, v in phases.items()]
+    if "embedding_s" in timings:
+        parts.append(
+            f"of which caption embedding {timings['embedding_s']:.0f} s "
+            f"({timings['captions_embedded']:.0f} distinct of "
+            f"{timings['caption_lookups']:.0f} texts)"
+        )
+    return ["Time (all trials): " + ", ".join(parts) + ".", ""]
 
 
 def _rows(trials: Sequence[dict[str, Any]]) -> list[list[MethodResult]]:
@@ -220,6 +247,7 @@ def table7_md(
         f"total {timings.get('total_s', float('nan')) / 60:.1f} min.",
         "",
     ]
+    head += _time_line(trials, timings)
     if not runs:
         return "\n".join(head + ["(no trial finished)"])
     n = len(runs)

@@ -52,12 +52,17 @@ class CachedEncoder:
         self.dim = embedder.dim
         self._cache: dict[str, np.ndarray] = {}
         self._lock = threading.Lock()
+        self.stats = {"texts": 0, "encoded": 0, "encode_s": 0.0}  # where a bench's time goes
 
     def encode(self, texts: Sequence[str]) -> np.ndarray:
         with self._lock:
             missing = list(dict.fromkeys(t for t in texts if t not in self._cache))
+            self.stats["texts"] += len(texts)
             if missing:
+                t0 = time.perf_counter()
                 vecs = self.inner.encode(missing)
+                self.stats["encode_s"] += time.perf_counter() - t0
+                self.stats["encoded"] += len(missing)
                 for t, v in zip(missing, vecs, strict=True):
                     self._cache[t] = v
             if not texts:
@@ -79,15 +84,22 @@ class Env:
 
     @classmethod
     def start(cls, work: Path | None = None) -> Env:
-        from services.embedding import Embedder
+        from services.embedding import get_embedder
         from services.memory.server import MilvusLiteServer, free_port
 
         root = Path(work or tempfile.mkdtemp(prefix="laqa-bench-"))
         root.mkdir(parents=True, exist_ok=True)
         server = MilvusLiteServer(data_dir=root / "milvus", port=free_port())
         server.start(log_path=root / "milvus.log")
+        # The product's embedder, torch threads included (``torch_threads``, 1 by default):
+        # a bare ``Embedder()`` kept torch's 2 spin-waiting threads, 16 vs 25 captions/s at
+        # load 9-11 on the shared 2-core host (docs/reproducing-the-paper.md, campus cost).
+        s = get_settings().model_copy(update={"embedding_cache": "off"})
         return cls(
-            work=root, milvus_uri=server.uri, encoder=CachedEncoder(Embedder()), _server=server
+            work=root,
+            milvus_uri=server.uri,
+            encoder=CachedEncoder(get_embedder(s)),
+            _server=server,
         )
 
     def stop(self) -> None:

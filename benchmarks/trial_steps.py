@@ -171,9 +171,12 @@ def exam_round(
     sampling = sampling or settings.gae_pilot_sampling
     bits: dict[str, float] = {}
     for u in ids:
-        p = choose_pilots(  # the orchestrator's simulated fleet picks the same frames
-            frames[u], uav_id=u, round_id=round_id, count=count, ratio=ratio, sampling=sampling
-        )
+        if sampling == "keyframe":  # server-side novelty sampling (Town04's Fig. 15 key frames)
+            p = keyframe_pilots(env, frames[u], count=count, ratio=ratio)
+        else:  # the orchestrator's simulated fleet picks the same frames
+            p = choose_pilots(
+                frames[u], uav_id=u, round_id=round_id, count=count, ratio=ratio, sampling=sampling
+            )
         db.ingest(u, p, target="candidate", round_id=round_id)
         bits[u] = float(sum(f.payload_bits for f in p))
     with session_scope(db.engine) as s:
@@ -202,6 +205,23 @@ def exam_round(
         "eta": {u: float(by_id[u].get("eta", eta[u])) for u in ids},
         "exam_records": {u["uav_id"]: u.get("records", []) for u in view["uavs"]},
     }
+
+
+def keyframe_pilots(
+    env: Env, frames: Sequence[Any], *, count: int | None, ratio: float | None
+) -> list[Any]:
+    """Greedy caption-novelty key frames (``services.gae.pilots.sample_keyframes``) of a flight,
+    on the product's embedding model; returned in flight order."""
+    from services.gae.pilots import CandidateFrame, sample_keyframes
+
+    rows = [
+        CandidateFrame(frame_id=i, uav_id="", index=int(f.index), time=float(f.time),
+                       pose=tuple(float(v) for v in f.pose),  # type: ignore[arg-type]
+                       caption=f.caption or "")
+        for i, f in enumerate(frames)
+    ]  # fmt: skip
+    emb = env.encoder.encode([r.caption for r in rows])
+    return [frames[r.frame_id] for r in sample_keyframes(rows, emb, ratio=ratio, count=count)]
 
 
 def similarity_to_m0(

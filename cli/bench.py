@@ -46,11 +46,14 @@ def register(app: typer.Typer) -> None:
         ] = None,
         figure: Annotated[
             list[str] | None,
-            typer.Option(help="14: the campus QoM / GAE matrices and redundancy ablation."),
+            typer.Option(
+                help="14: the campus QoM / GAE matrices and redundancy ablation; 15: the "
+                "campus pilot-ratio study."
+            ),
         ] = None,
         frames: Annotated[
             int | None,
-            typer.Option(min=20, help="Campus (VII, 14): frames per UAV (default 2000: 200 s)."),
+            typer.Option(min=20, help="Campus (VII, 14, 15): frames per UAV (default 2000)."),
         ] = None,
         campus_candidates: Annotated[
             str,
@@ -152,20 +155,22 @@ def _campus(
     console: object,
     candidates: str = "others",
 ) -> None:
-    """``--table VII`` / ``--figure 14``: the campus benchmarks (``benchmarks.campus``)."""
+    """``--table VII`` / ``--figure 14`` / ``--figure 15``: the campus (``benchmarks.campus``)."""
     import sys
 
     from rich.markdown import Markdown
 
     from benchmarks.campus import CampusConfig, run_table7
     from benchmarks.campus_fig14 import run_fig14
+    from benchmarks.campus_fig15 import run_fig15
     from benchmarks.prereg import SeedBlockRefused
 
     other = [t for t in table or [] if t != "VII"]
-    bad = [f for f in figure or [] if f != "14"]
+    bad = [f for f in figure or [] if f not in ("14", "15")]
     if other or bad:
         raise typer.BadParameter(
-            "VII and figure 14 run on their own (the campus); got also " + ", ".join(other + bad),
+            "VII and figures 14, 15 run on their own (the campus); got also "
+            + ", ".join(other + bad),
             param_hint="--table / --figure",
         )
     config = CampusConfig(
@@ -182,8 +187,10 @@ def _campus(
         results = []
         if table:
             results.append(run_table7(out, config, say=say))
-        if figure:
+        if figure and "14" in figure:
             results.append(run_fig14(out, config, say=say))
+        if figure and "15" in figure:
+            results.append(run_fig15(out, config, say=say))
     except SeedBlockRefused as e:
         raise typer.BadParameter(str(e), param_hint="--first-seed / --confirm") from e
     for res in results:
