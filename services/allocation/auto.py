@@ -122,13 +122,20 @@ def knapsack_upper_bound(instance: Instance, *, rounds: int = 1) -> float:
     top = np.concatenate([[0.0], np.cumsum(np.sort(w)[::-1])])
     p_max, p_sum = instance.p_max_w, instance.p_sum_w
 
+    # the first round's loads I_kj p⁰_j do not depend on m: sort each row once, and the m − 1
+    # smallest of row k are a prefix sum (one K² log K sort instead of one partition per m)
+    first = f * p0[None, :]
+    np.fill_diagonal(first, np.inf)  # never one's own interferer: sorts last
+    first.sort(axis=1)
+    prefix = np.cumsum(first[:, :-1], axis=1)
+
     def costs(m: int) -> FloatArray:
-        c = p0
         if m == 1:
             return p0
-        for _ in range(rounds):
+        c = p0 + d * prefix[:, m - 2]
+        for _ in range(rounds - 1):
             load = f * c[None, :]
-            np.fill_diagonal(load, np.inf)  # never one's own interferer: sorts last
+            np.fill_diagonal(load, np.inf)
             c = p0 + d * np.partition(load, m - 2, axis=1)[:, : m - 1].sum(axis=1)
         return c
 
