@@ -315,16 +315,25 @@ def state_power(state: IncrementalSet, j: int) -> float:
 
 
 def solve_auto(instance: Instance, options: AutoOptions) -> Decision:
-    """The ``auto`` decision with its certificate in ``diagnostics["certificate"]``."""
+    """The ``auto`` decision with its certificate in ``diagnostics["certificate"]``.
+
+    Runs on one BLAS thread where the products are big enough to matter (the limit costs
+    ~ms): the final exact solve of a 261-UAV set took 0.4 s with free threads on a busy
+    2-core machine, a few ms on one."""
     deadline = time.perf_counter() + options.time_limit_s
-    w = instance.weights
-    cand = np.flatnonzero(single_feasible(instance) & (w > 0))
-    ub = upper_bound(instance, coupling=False)
-    diag: dict[str, Any] = {"candidates": int(cand.size)}
-    # one BLAS thread where the products are big enough to matter (the limit costs ~ms)
+    cand = np.flatnonzero(single_feasible(instance) & (instance.weights > 0))
     limit = threadpool_limits(limits=1, user_api="blas") if cand.size > 64 else nullcontext()
     with limit:
-        mask, stopped, ub = _search(instance, cand, options, deadline, ub, diag)
+        return _solve_auto(instance, options, cand, deadline)
+
+
+def _solve_auto(
+    instance: Instance, options: AutoOptions, cand: FloatArray, deadline: float
+) -> Decision:
+    w = instance.weights
+    ub = upper_bound(instance, coupling=False)
+    diag: dict[str, Any] = {"candidates": int(cand.size)}
+    mask, stopped, ub = _search(instance, cand, options, deadline, ub, diag)
     # small: prove it (cheap, the incumbent prunes) unless the bound is met already
     if float(w[mask].sum()) >= ub * (1 - 1e-12):
         stopped = "optimal"
@@ -373,22 +382,30 @@ def _search(
     target = ub * (1 - options.gap_tolerance)
     order = greedy_order(instance, cand)
     state = IncrementalSet(instance)
+    t_fill = time.perf_counter()
     fill(state, order)
+    t_fill = time.perf_counter() - t_fill
     diag["greedy_objective"] = float(w[state.members].sum())
-    if options.multi_start and diag["greedy_objective"] < target:
-        # greedy by value alone: ratio greedy's classic failure is many cheap UAVs where one
-        # valuable UAV is worth more (seen at 0.56 of the optimum on a strong-link fleet)
+    # small: the branch-and-bound that follows proves the optimum, no relaxation needed
+    small = 0 < cand.size <= options.exact_below
+    if options.coupling_bound and not small and float(w[state.members].sum()) < target:
+        relax_by = deadline - 0.5 * options.time_limit_s  # leave half for the local search
+        state, order, ub = _coupled_start(instance, cand, state, order, ub, diag, relax_by)
+        target = ub * (1 - options.gap_tolerance)
+    # greedy by value alone: ratio greedy's classic failure is many cheap UAVs where one
+    # valuable UAV is worth more (seen at 0.56 of the optimum on a strong-link fleet); the
+    # relaxation's start mostly sees that too (within 2.3 % of it on 24 instances, K = 300
+    # and 1000), so after it this start runs only when a fill's time is left
+    late = "relaxation_greedy_objective" in diag and (
+        time.perf_counter() + t_fill > deadline - 0.5 * options.time_limit_s
+    )
+    if options.multi_start and float(w[state.members].sum()) < target and not late:
         by_w = cand[np.lexsort((np.arange(cand.size), -w[cand]))]
         alt = IncrementalSet(instance)
         fill(alt, by_w)
         diag["value_greedy_objective"] = float(w[alt.members].sum())
-        if diag["value_greedy_objective"] > diag["greedy_objective"]:
+        if diag["value_greedy_objective"] > float(w[state.members].sum()):
             state, order = alt, by_w
-    # small: the branch-and-bound that follows proves the optimum, no relaxation needed
-    small = 0 < cand.size <= options.exact_below
-    if options.coupling_bound and not small and float(w[state.members].sum()) < target:
-        state, order, ub = _coupled_start(instance, cand, state, order, ub, diag)
-        target = ub * (1 - options.gap_tolerance)
     diag["method"] = "greedy+local_search"
     diag["moves"] = 0
     stopped = "local_optimum"
@@ -408,12 +425,13 @@ def _coupled_start(
     order: FloatArray,
     ub: float,
     diag: dict[str, Any],
+    deadline: float | None = None,
 ) -> tuple[IncrementalSet, FloatArray, float]:
     """The coupling bound, and a second greedy admitting by the relaxation's fractional x
     (then value per watt); the better start and its order go on to the local search."""
     from services.allocation.bounds import coupling_relaxation
 
-    bound, x = coupling_relaxation(instance, cand)
+    bound, x = coupling_relaxation(instance, cand, deadline=deadline)
     ub = min(ub, bound)
     if x is None:
         return state, order, ub

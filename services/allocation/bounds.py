@@ -21,13 +21,18 @@ its dual value, bounds every feasible set's Σ η·QoM from above.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 
 import numpy as np
 
 from services.allocation.problem import POWER_RTOL, FloatArray, Instance
 
 COUPLING_MAX_K = 2000
-"""Above this many candidates the bound is skipped (its dense K×K factorisation is O(K³))."""
+"""Above this many candidates the relaxation covers only this many (its dense factorisation is
+O(K³)) and the rest enter by knapsack (`split_relaxation`)."""
+SPLIT_LEVELS = 3
+"""Dyadic refinements of the budget split past `COUPLING_MAX_K` (2³ cells, 8 cone solves)."""
 RANK = 24
 """Columns of the Nyström factor U (the clusters of shared directions it resolves)."""
 SAFETY = 1e-6
@@ -86,7 +91,7 @@ def coupling_bound(instance: Instance, cand: FloatArray, *, rank: int = RANK) ->
 
 
 def coupling_relaxation(
-    instance: Instance, cand: FloatArray, *, rank: int = RANK
+    instance: Instance, cand: FloatArray, *, rank: int = RANK, deadline: float | None = None
 ) -> tuple[float, FloatArray | None]:
     """`coupling_bound` and the relaxation's fractional selection x (per candidate; None when
     not solved): an admission order that already sees the coupling."""
@@ -94,13 +99,73 @@ def coupling_relaxation(
     if cand.size == 0:
         return 0.0, np.zeros(0)
     if cand.size > COUPLING_MAX_K:
-        return math.inf, None
+        return split_relaxation(instance, cand, rank=rank, deadline=deadline)
+    return _relaxation(instance, cand, rank)(float(instance.p_sum_w) * (1 + POWER_RTOL))
+
+
+def _relaxation(
+    instance: Instance, cand: FloatArray, rank: int
+) -> Callable[[float], tuple[float, FloatArray | None]]:
+    """The cone relaxation on `cand` as a function of the power budget (floor built once)."""
     w = instance.weights[cand]
     g, p0 = coupling_matrix(instance, cand)
     u, s = psd_floor(g, rank)
     # the exact test admits P_max and P_sum up to POWER_RTOL: the bound allows as much
     c = np.clip(1.0 - p0 / (instance.p_max_w * (1 + POWER_RTOL)), 0.0, None)
-    return _solve(w, p0, c, u, s, float(instance.p_sum_w) * (1 + POWER_RTOL))
+    return lambda budget: _solve(w, p0, c, u, s, budget)
+
+
+def split_relaxation(
+    instance: Instance,
+    cand: FloatArray,
+    *,
+    rank: int = RANK,
+    deadline: float | None = None,
+    levels: int = SPLIT_LEVELS,
+) -> tuple[float, FloatArray | None]:
+    """The coupling bound past `COUPLING_MAX_K` candidates: the relaxation on the
+    `COUPLING_MAX_K` best by value per interference-free power (T), the fractional knapsack
+    over p⁰ on the rest (R), combined over a grid of budget splits.
+
+    A feasible S splits into S∩T and S∖T, each feasible, and its minimal powers on either part
+    dominate that part's own (more interferers never lower a power), so Σp(S∩T) = P_T and
+    Σp⁰(S∖T) ≤ P − P_T. With g_T (the best on T) non-decreasing in its budget, for P_T in
+    [P_{i−1}, P_i]: w(S) ≤ f_T(P_i) + knapsack_R(P − P_{i−1}). The bound is the max over a
+    dyadic grid, refined (2, 4, 8 … cells, each level reusing the last one's solves) while
+    `deadline` allows; any complete grid is valid. x: the relaxation's on T, 0 on R.
+    """
+    from services.allocation.auto import interference_free_power, knapsack_bound
+
+    w_all = instance.weights
+    p0_all = interference_free_power(instance)[cand]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(p0_all > 0, w_all[cand] / np.where(p0_all > 0, p0_all, 1.0), np.inf)
+    order = np.argsort(-ratio, kind="stable")
+    top, rest = order[:COUPLING_MAX_K], order[COUPLING_MAX_K:]
+    budget = float(instance.p_sum_w) * (1 + POWER_RTOL)
+    fits = p0_all[rest] <= instance.p_max_w * (1 + POWER_RTOL)
+    w_r, c_r = w_all[cand[rest]][fits], p0_all[rest][fits]
+    f_t = _relaxation(instance, cand[top], rank)
+    best, x_t = f_t(budget)
+    if not math.isfinite(best):
+        return math.inf, None
+    x = np.zeros(cand.size)
+    x[top] = x_t
+    values = {1.0: best}  # f_T at fractions of the budget
+    bound = best + knapsack_bound(w_r, c_r, budget)  # one cell: [0, P]
+    for level in range(1, levels + 1):
+        if deadline is not None and time.perf_counter() > deadline:
+            break
+        cells = 2**level
+        for i in range(1, cells, 2):  # the new grid points
+            values[i / cells] = f_t(budget * i / cells)[0]
+        edges = [i / cells for i in range(cells + 1)]
+        finer = max(
+            values[hi] + knapsack_bound(w_r, c_r, budget * (1.0 - lo))
+            for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+        )
+        bound = min(bound, finer)
+    return min(bound, float(w_all[cand].sum())), x
 
 
 def _solve(

@@ -103,3 +103,23 @@ def test_auto_keeps_one_valuable_uav_over_many_cheap_ones() -> None:
     got = run(inst, "auto", {"exact_below": 0})
     assert ratio_only < 0.8 * opt
     assert got.feasible and got.objective >= 0.97 * opt
+
+
+@pytest.mark.parametrize("family", FAMILIES[::2], ids=lambda f: "/".join(f))
+def test_split_relaxation_past_the_size_limit_is_still_a_bound(
+    family: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Past `COUPLING_MAX_K` candidates the relaxation covers the best ones and the knapsack the
+    rest: never below the optimum (limit lowered to half the candidates, so the split is
+    exercised), and its x ranks every candidate."""
+    from services.allocation import bounds
+
+    inst = _instance(family, 16, 3, 60.0)
+    opt = solve(inst, "exact", max_uavs=16).objective
+    cand = np.flatnonzero(single_feasible(inst) & (inst.weights > 0))
+    assert cand.size >= 2
+    monkeypatch.setattr(bounds, "COUPLING_MAX_K", cand.size // 2)
+    split, x = bounds.coupling_relaxation(inst, cand)
+    assert split >= opt * (1 - 1e-9)
+    assert upper_bound(inst) >= opt * (1 - 1e-9)
+    assert x is not None and x.shape == cand.shape
