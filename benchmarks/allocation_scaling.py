@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -119,7 +120,9 @@ def _greedy_plain(inst: Instance) -> tuple[float, float]:
     return obj, t
 
 
-def bench(ks: list[int], n_inst: int, pso_max_k: int, seed: int) -> list[dict]:
+def bench(
+    ks: list[int], n_inst: int, pso_max_k: int, seed: int, big_time_limit_s: float = 25.0
+) -> list[dict]:
     rows = []
     for k in ks:
         for fam in FAMILIES:
@@ -127,7 +130,8 @@ def bench(ks: list[int], n_inst: int, pso_max_k: int, seed: int) -> list[dict]:
             for _ in range(n_inst):
                 inst = make_instance(*fam, k, rng)
                 row: dict = {"k": k, "family": "/".join(fam)}
-                obj, row["t_auto"], diag = _timed(inst, "auto")
+                limit = {"time_limit_s": big_time_limit_s} if k > 2000 else {}
+                obj, row["t_auto"], diag = _timed(inst, "auto", **limit)
                 row["auto"] = obj
                 row["gap"] = diag["certificate"]["gap"]
                 row["stopped"] = diag["certificate"]["stopped_by"]
@@ -243,10 +247,15 @@ def main() -> None:
     ap.add_argument("--pso-max-k", type=int, default=100, help="Largest K PSO runs at.")
     ap.add_argument("--with-1e4", action="store_true", help="Add K = 10⁴ (minutes, ~3 GB).")
     ap.add_argument("--seed", type=int, default=2112)
+    ap.add_argument(
+        "--big-time-limit", type=float, default=25.0, help="auto's time_limit_s above K = 2000."
+    )
     args = ap.parse_args()
     ks = [int(x) for x in args.ks.split(",")] + ([10_000] if args.with_1e4 else [])
-    rows = bench(ks, args.instances, args.pso_max_k, args.seed)
-    text = summary(rows)
+    load0 = " ".join(f"{v:.1f}" for v in os.getloadavg())
+    rows = bench(ks, args.instances, args.pso_max_k, args.seed, args.big_time_limit)
+    load1 = " ".join(f"{v:.1f}" for v in os.getloadavg())
+    text = summary(rows) + f"\n\nLoad average (1/5/15 min) before → after: {load0} → {load1}."
     print(text)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "allocation_scaling.md").write_text(

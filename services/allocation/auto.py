@@ -244,8 +244,9 @@ def fill(state: IncrementalSet, order: FloatArray, skip: set[int] | None = None)
         todo = todo[(lb <= p_max * (1 + 1e-9)) & (lb <= left * (1 + 1e-9))]
         pos = 0
         while pos < todo.size:
-            at = state.first_addable(todo[pos : pos + block])
-            if at >= 0 and state.add(int(todo[pos + at])):
+            at, trial = state.first_trial(todo[pos : pos + block])
+            if trial is not None:
+                state.commit(trial)
                 todo = todo[pos + at + 1 :]
                 block = 1
                 break

@@ -116,17 +116,26 @@ class IncrementalSet:
 
     # --- moves --------------------------------------------------------------------------------
     def first_addable(self, candidates: FloatArray) -> int:
-        """Position of the first candidate whose addition keeps the set feasible, or −1.
+        """Position of the first candidate whose addition keeps the set feasible, or −1."""
+        return self.first_trial(candidates)[0]
+
+    def first_trial(self, candidates: FloatArray) -> tuple[int, Trial | None]:
+        """(position, trial) of the first candidate whose addition keeps the set feasible, or
+        (−1, None); `commit` the trial to add it without a second solve.
 
         The same test as `try_add`, for a block of candidates in one matrix product (one BLAS
         call instead of one matvec per candidate).
         """
         cands = np.asarray(candidates, dtype=np.int64)
         if cands.size == 0:
-            return -1
+            return -1, None
         if not self.members:
             ok = np.isfinite(self.r[cands]) & (self.r[cands] <= min(self.p_max, self.p_sum))
-            return int(np.argmax(ok)) if ok.any() else -1
+            if not ok.any():
+                return -1, None
+            at = int(np.argmax(ok))
+            i = int(cands[at])
+            return at, Trial(i, float(self.r[i]), np.zeros(0), np.zeros(0), np.zeros(0), 1.0)
         s_idx = self.members
         b = -self.d[s_idx, None] * self.f[np.ix_(s_idx, cands)]  # (m, n)
         c = -self.d[cands, None] * self._cols[cands, : self.size]  # (n, m)
@@ -143,8 +152,15 @@ class IncrementalSet:
                 & (p_s.min(axis=0) >= 0)
                 & (p_s.max(axis=0) <= self.p_max)
                 & (p_i + p_s.sum(axis=0) <= self.p_sum)
+                & np.isfinite(p_s).all(axis=0)
             )
-        return int(np.argmax(ok)) if ok.any() else -1
+        if not ok.any():
+            return -1, None
+        at = int(np.argmax(ok))
+        trial = Trial(
+            int(cands[at]), float(p_i[at]), p_s[:, at], z[:, at], c[at] @ self.ainv, s[at]
+        )
+        return at, trial
 
     def try_add(self, i: int) -> Trial | None:
         """The powers with UAV i added, or None when the set would be infeasible."""
