@@ -160,7 +160,11 @@ class PsoWarmOptions(SolverOptions):
         default=1.0, gt=0, le=600, description="Time budget of the auto start (s)."
     )
     pso_time_limit_s: float = Field(
-        default=3.0, gt=0, le=600, description="Time budget of the PSO iterations after it (s)."
+        default=2.5,
+        gt=0,
+        le=600,
+        description="Time budget of the PSO iterations (s); they stop at time_limit_s + this "
+        "after the start, so an auto start that overran leaves them less.",
     )
     warm_exact_below: int = Field(
         default=32,

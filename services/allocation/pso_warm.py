@@ -32,6 +32,8 @@ from services.allocation.solvers import Capabilities, Solver, register
 
 def pso_warm(instance: Instance, options: PsoWarmOptions) -> Decision:
     """The decision of ``pso_warm`` (module doc)."""
+    # one deadline for the whole solve: time the auto start overran comes off the iterations
+    deadline = time.perf_counter() + options.time_limit_s + options.pso_time_limit_s
     base = solve_auto(
         instance,
         AutoOptions(time_limit_s=options.time_limit_s, exact_below=options.warm_exact_below),
@@ -59,7 +61,7 @@ def pso_warm(instance: Instance, options: PsoWarmOptions) -> Decision:
         beta=beta,
         max_iter=options.max_iter,
         start=(x0, base.power_w[active]),
-        deadline=time.perf_counter() + options.pso_time_limit_s,
+        deadline=deadline,
     )
     # one BLAS thread: hundreds of m×m solves, where a second thread on a busy machine made
     # each 50× slower (0.07 s for m = 200; the polish took 36 s of a 46 s solve at K = 1000)
