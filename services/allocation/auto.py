@@ -389,8 +389,11 @@ def _search(
     diag["greedy_objective"] = float(w[state.members].sum())
     # small: the branch-and-bound that follows proves the optimum, no relaxation needed
     small = 0 < cand.size <= options.exact_below
-    if options.coupling_bound and not small and float(w[state.members].sum()) < target:
-        relax_by = deadline - 0.5 * options.time_limit_s  # leave half for the local search
+    relax_by = deadline - 0.5 * options.time_limit_s  # leave half for the local search
+    # only while half the time is left (a 2000-candidate relaxation takes seconds: a 1 s
+    # solve at K = 10⁴ keeps the knapsack bound)
+    missed = float(w[state.members].sum()) < target and time.perf_counter() < relax_by
+    if options.coupling_bound and not small and missed:
         state, order, ub = _coupled_start(instance, cand, state, order, ub, diag, relax_by)
         target = ub * (1 - options.gap_tolerance)
     # greedy by value alone: ratio greedy's classic failure is many cheap UAVs where one
