@@ -3,9 +3,10 @@
 Tasks take a job id and re-fetch everything inside. ``execute_job`` claims the job (only one
 run can), heartbeats from a side thread while the exam runs, commits after every answered
 question (so a re-queued job resumes instead of restarting), and records the outcome in the
-jobs table. The reaper runs as a periodic task (``celery beat``) and, unless
-``LAQA_WORKER_REAPER=0``, in a thread of every worker, so a worker started after a crash picks
-up the dead worker's job by itself.
+jobs table. The database going away mid-exam is waited out (``services.db.outage``), then the
+exam resumes from its last committed record. The reaper runs as a periodic task (``celery
+beat``) and, unless ``LAQA_WORKER_REAPER=0``, in a thread of every worker, so a worker started
+after a crash picks up the dead worker's job by itself.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 from celery.signals import worker_ready, worker_shutdown
 
 from services.config import Settings, get_settings
+from services.db.outage import DATABASE_DOWN, outage_retrying
 from services.db.session import get_engine, session_factory, session_scope
 from services.errors import AppError
 from services.gae import service as gae
@@ -95,6 +97,8 @@ class Heartbeat:
                 self._last_write = time.monotonic()
             except jobs.JobLost:
                 self.lost.set()
+            except DATABASE_DOWN as exc:  # the exam waits the outage out; beat again next tick
+                log.warning("heartbeat of job %s not written: %s", self.claim.job_id, exc)
 
     def progress(self, done: int, total: int) -> None:
         """Called after each committed record; raises JobLost once the job is gone."""
@@ -119,6 +123,9 @@ def execute_job(job_id: str, settings: Settings | None = None) -> str:
             return "skipped"
         exam_id = str(jobs.get_job(sess, job_id).params["exam_id"])
     session = session_factory(engine)()
+    # the database down mid-exam: roll back the question in flight, wait, resume from the last
+    # committed record (run_exam skips answered questions); only a long outage fails the job
+    outage = outage_retrying(f"exam job {job_id}")
     try:
         with Heartbeat(engine, claim, s.job_heartbeat_s) as hb:
 
@@ -126,7 +133,8 @@ def execute_job(job_id: str, settings: Settings | None = None) -> str:
                 session.commit()
                 hb.progress(done, total)
 
-            try:
+            def sit() -> None:
+                session.rollback()
                 store, embedder = backends(s)
                 exam = gae.get_exam(session, exam_id)
                 llm = llm_for(s, exam.params.get("backend", "extractive"))
@@ -140,6 +148,9 @@ def execute_job(job_id: str, settings: Settings | None = None) -> str:
                     on_progress=on_progress,
                 )
                 session.commit()
+
+            try:
+                outage(sit)
             except jobs.JobLost:
                 session.rollback()
                 return "lost"
@@ -151,11 +162,14 @@ def execute_job(job_id: str, settings: Settings | None = None) -> str:
                     if jobs.fail_job(s2, claim, error=msg):
                         gae.mark_exam(s2, exam_id, "failed")
                 return "failed"
-        with session_scope(engine) as s2:
-            ok = jobs.finish_job(
-                s2, claim, result={"exam_id": exam_id, "result_url": f"/exams/{exam_id}"}
-            )
-        return "succeeded" if ok else "lost"
+
+        def finish() -> bool:
+            with session_scope(engine) as s2:
+                return jobs.finish_job(
+                    s2, claim, result={"exam_id": exam_id, "result_url": f"/exams/{exam_id}"}
+                )
+
+        return "succeeded" if outage(finish) else "lost"
     finally:
         session.close()
 
@@ -198,7 +212,9 @@ def _reaper_loop(interval_s: float) -> None:
     while not _reaper_stop.wait(interval_s):
         try:
             reap_and_requeue()
-        except Exception:  # a broker or DB hiccup: try again next tick
+        except DATABASE_DOWN as exc:  # an outage: no traceback every tick, try again next one
+            log.warning("reaper sweep skipped, the database is unavailable: %s", exc)
+        except Exception:  # a broker hiccup: try again next tick
             log.exception("reaper sweep failed")
 
 

@@ -8,9 +8,9 @@ from collections.abc import Callable
 from typing import Any
 
 from sqlalchemy import Engine
-from sqlalchemy import exc as sa_exc
 
 from services.config import DEFAULT_FLEET_ADAPTERS
+from services.db.outage import DATABASE_DOWN, MAX_OUTAGE_S, outage_retrying
 from services.db.session import session_scope
 from services.errors import AppError, BackendUnavailable, Conflict
 from services.orchestrator.clients import Clients
@@ -21,8 +21,6 @@ from services.orchestrator.rounds.lease import acquire_lease, owner_id, release_
 from services.orchestrator.rounds.store import load, transition
 
 log = logging.getLogger(__name__)
-DATABASE_DOWN = (sa_exc.OperationalError, sa_exc.InterfaceError, sa_exc.TimeoutError)
-"""What SQLAlchemy raises while the database is down or out of connections (not a bug)."""
 
 STATES = ("created", "pilots_received", "exams_done", "allocated", "uploads_requested",
           "uploads_ingested", "memory_merged", "closed")  # fmt: skip
@@ -54,7 +52,7 @@ def drive(
     clients: Clients,
     progress: Progress | None = None,
     max_transient_failures: int = 3,
-    max_outage_s: float = 300.0,
+    max_outage_s: float = MAX_OUTAGE_S,
     fleet_adapters: dict[str, str] = DEFAULT_FLEET_ADAPTERS,
 ) -> str:
     """Run the round from wherever it stands until it is closed, failed, or waiting for
@@ -76,15 +74,12 @@ def drive(
         if (ctx.params.get("fleet") or {}).get("kind") == "scenario":
             ctx.fleet = open_fleet(ctx.params["fleet"], adapters=fleet_adapters)
         transient = 0
-        outage = _Outage(max_outage_s)
+        # the database down: nothing is lost, the step re-runs from the same state
+        outage = outage_retrying(f"round {round_id}", max_outage_s=max_outage_s)
         while True:
             try:
-                stopped = _step_once(ctx, owner)
-            except DATABASE_DOWN as exc:  # nothing is lost: the step re-runs from the same state
-                outage.wait(exc)
-                continue
+                stopped = outage(_step_once, ctx, owner)
             except (BackendUnavailable, Conflict) as exc:  # transient, or someone advanced it
-                outage.clear()
                 transient += 1
                 if transient > max_transient_failures:
                     fail(engine, round_id, f"{exc.message}")
@@ -95,7 +90,6 @@ def drive(
             except AppError as exc:
                 fail(engine, round_id, exc.message)
                 return "failed"
-            outage.clear()
             if stopped is not None:
                 return stopped
             transient = 0  # a step went through: the services are back
@@ -132,28 +126,6 @@ def _step_once(ctx: Context, owner: str) -> str | None:
     ctx.report(state, event="done", seconds=time.perf_counter() - t0, **info)
     crash_point(f"after:{NEXT[state]}")
     return None
-
-
-class _Outage:
-    """How long the database has been unreachable; raises once that passes the limit."""
-
-    def __init__(self, limit_s: float) -> None:
-        self.limit_s = limit_s
-        self.since: float | None = None
-        self.tries = 0
-
-    def wait(self, exc: Exception) -> None:
-        now = time.monotonic()
-        if self.since is None:
-            self.since = now
-        if now - self.since > self.limit_s:
-            raise exc
-        self.tries += 1
-        log.warning("database unavailable, the round waits (try %d): %s", self.tries, exc)
-        time.sleep(min(0.5 * self.tries, 5.0))
-
-    def clear(self) -> None:
-        self.since, self.tries = None, 0
 
 
 def fail(engine: Engine, round_id: int, reason: str) -> None:
