@@ -33,7 +33,6 @@ import os
 import sys
 import tempfile
 import time
-import uuid
 from collections import Counter
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -212,33 +211,19 @@ def fuzz_stateful(url: str, seconds: float, scenarios: int, steps: int) -> tuple
 
 
 def own_stack(database: str, tmp: Path, pg_url: str) -> tuple[Any, str | None]:
-    """A LocalStack on ``database`` (and the PostgreSQL database to drop afterwards)."""
+    """A LocalStack on ``database`` (and the URL of the PostgreSQL database to drop afterwards)."""
     from demo.launch import LocalStack, demo_settings
 
     os.environ["LAQA_RATE_LIMIT_PER_MINUTE"] = "0"
     extra: dict[str, Any] = {"auth_enabled": False}
     created = None
     if database == "postgres":
-        import sqlalchemy as sa
+        from services.db.admin import create_database
 
-        created = "laqa_fuzz_" + uuid.uuid4().hex[:8]
-        admin = sa.create_engine(pg_url, isolation_level="AUTOCOMMIT")
-        with admin.connect() as conn:
-            conn.execute(sa.text(f'CREATE DATABASE "{created}"'))
-        admin.dispose()
-        extra["database_url"] = pg_url.rsplit("/", 1)[0] + f"/{created}"
+        extra["database_url"] = created = create_database(pg_url, prefix="laqa_fuzz_")
     settings = demo_settings(tmp / database / "data", **extra)
     stack = LocalStack(settings, log_dir=tmp / database / "logs", worker=False).start(timeout_s=300)
     return stack, created
-
-
-def drop(pg_url: str, name: str) -> None:
-    import sqlalchemy as sa
-
-    admin = sa.create_engine(pg_url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-    admin.dispose()
 
 
 def _logged_errors(log: str, limit: int = 5) -> list[str]:
@@ -290,7 +275,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             finally:
                 stack.stop()
                 if created:
-                    drop(args.pg_url, created)
+                    from services.db.admin import drop_database
+
+                    drop_database(args.pg_url, created)
     out["load_after"] = list(os.getloadavg())
     out["ok"] = all(
         d["server_errors"] == 0 and d["schema_violations"] == 0 and d["transport_errors"] == 0

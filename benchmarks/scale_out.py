@@ -49,6 +49,7 @@ sys.path.insert(0, str(REPO))
 import httpx  # noqa: E402
 import sqlalchemy as sa  # noqa: E402
 
+from services.db.admin import create_database, drop_database  # noqa: E402
 from services.memory.server import MilvusLiteServer, free_port  # noqa: E402
 from services.stack import wait_http  # noqa: E402
 
@@ -79,31 +80,6 @@ class Cluster:
                 proc.kill()
                 proc.wait(timeout=10)
         self.milvus.stop()
-
-
-def create_database(admin_url: str) -> str:
-    """A fresh database on the server of ``admin_url`` (dropped by :func:`drop_database`)."""
-    name = "laqa_scale_" + uuid.uuid4().hex[:10]
-    admin = sa.create_engine(admin_url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
-    admin.dispose()
-    return admin_url.rsplit("/", 1)[0] + f"/{name}"
-
-
-def drop_database(admin_url: str, db_url: str) -> None:
-    name = db_url.rsplit("/", 1)[1]
-    admin = sa.create_engine(admin_url, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(
-            sa.text(
-                "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
-                "WHERE datname = :n AND pid <> pg_backend_pid()"
-            ),
-            {"n": name},
-        )
-        conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}"'))
-    admin.dispose()
 
 
 def start_cluster(
@@ -411,7 +387,7 @@ def _phase(report: dict[str, Any], name: str, drive: Any, wanted: Any) -> dict[s
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     root = Path(tempfile.mkdtemp(prefix="laqa-scale-"))
-    db_url = create_database(args.pg)
+    db_url = create_database(args.pg, prefix="laqa_scale_")
     cluster, passed = None, False
     try:
         t0 = time.monotonic()

@@ -85,14 +85,11 @@ class PrivatePostgres:
     def running(self) -> bool:
         return port_open("127.0.0.1", self.port)
 
-    def create_database(self, name: str) -> str:
-        import sqlalchemy as sa
+    def create_database(self, prefix: str) -> str:
+        """A new database on this cluster (``prefix`` + a random suffix); returns its URL."""
+        from services.db.admin import create_database
 
-        admin = sa.create_engine(self.url(), isolation_level="AUTOCOMMIT")
-        with admin.connect() as conn:
-            conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
-        admin.dispose()
-        return self.url(name)
+        return create_database(self.url(), prefix=prefix)
 
 
 @pytest.fixture
@@ -194,11 +191,11 @@ def main_server(
 
     import sqlalchemy as sa
 
+    from services.db.admin import create_database, drop_database
     from services.db.migrate import upgrade
 
     started: dict[str, MainServer] = {}
     dropped: list[str] = []
-    admin = sa.create_engine(pg_server_url, isolation_level="AUTOCOMMIT")
 
     def get(database: str) -> MainServer:
         if database in started:
@@ -206,11 +203,8 @@ def main_server(
         root = tmp_path_factory.mktemp(f"main-{database}")
         url = f"sqlite:///{root / 'laqa.db'}"
         if database == "postgres":
-            name = "laqa_h_" + uuid.uuid4().hex[:10]
-            with admin.connect() as conn:
-                conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
-            dropped.append(name)
-            url = pg_server_url.rsplit("/", 1)[0] + f"/{name}"
+            url = create_database(pg_server_url, prefix="laqa_h_")
+            dropped.append(url)
         upgrade(url)
         settings = Settings(
             data_dir=root / "data",
@@ -230,10 +224,8 @@ def main_server(
         for server in started.values():
             server.process.stop()
             server.engine.dispose()
-        with admin.connect() as conn:
-            for name in dropped:
-                conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
+        for url in dropped:
+            drop_database(pg_server_url, url)
 
 
 @pytest.fixture

@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +41,7 @@ DOWN_S = 4.0  # shorter than the stale-claim limit below: the worker's own run m
 def test_postgres_restart_mid_exam_finishes_it_once(
     settings: Any, embedder: Any, private_pg: PrivatePostgres, tmp_path: Path
 ) -> None:
-    db_url = private_pg.create_database("laqa_e_" + uuid.uuid4().hex[:8])
+    db_url = private_pg.create_database("laqa_e_")
     s = settings.model_copy(
         update={
             "database_url": db_url,

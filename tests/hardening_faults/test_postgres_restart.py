@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import threading
 import time
-import uuid
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -116,7 +115,7 @@ def test_postgres_restart_under_ingest_load(
     milvus_prefix: str,
     tmp_path: Path,
 ) -> None:
-    db_url = private_pg.create_database("laqa_" + uuid.uuid4().hex[:8])
+    db_url = private_pg.create_database("laqa_")
     settings = Settings(
         data_dir=tmp_path / "data",
         database_url=db_url,

@@ -50,7 +50,7 @@ def _state(engine: Any, rid: int) -> tuple[str, int]:
 def test_postgres_restart_mid_round_closes_it_once(
     private_pg: PrivatePostgres, milvus_server: Any, tmp_path: Path
 ) -> None:
-    db_url = private_pg.create_database("laqa_r_" + uuid.uuid4().hex[:8])
+    db_url = private_pg.create_database("laqa_r_")
     prefix = "t" + uuid.uuid4().hex[:12]
     settings = Settings(
         data_dir=tmp_path / "data",
