@@ -20,21 +20,20 @@ def database_url(admin_url: str, name: str) -> str:
 def create_database(admin_url: str, *, prefix: str = "laqa_") -> str:
     """A new, empty database named ``prefix`` + a random suffix; returns its URL."""
     name = prefix + uuid.uuid4().hex[:10]
-    admin = sa.create_engine(admin_url, isolation_level="AUTOCOMMIT")
-    try:
-        with admin.connect() as conn:
-            conn.execute(sa.text(f'CREATE DATABASE "{name}"'))
-    finally:
-        admin.dispose()
+    _outside_a_transaction(admin_url, f'CREATE DATABASE "{name}"')
     return database_url(admin_url, name)
 
 
 def drop_database(admin_url: str, db_url: str) -> None:
     """Drop the database of ``db_url`` (a no-op if it is gone), its sessions ended first."""
     name = sa.make_url(db_url).database
+    _outside_a_transaction(admin_url, f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def _outside_a_transaction(admin_url: str, sql: str) -> None:
     admin = sa.create_engine(admin_url, isolation_level="AUTOCOMMIT")
     try:
         with admin.connect() as conn:
-            conn.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+            conn.execute(sa.text(sql))
     finally:
         admin.dispose()
