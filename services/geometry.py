@@ -11,6 +11,8 @@ what the product projects from a simulated frame lands where the simulator put i
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -67,6 +69,20 @@ EQUIRECTANGULAR = "equirectangular"
 """Projection name of a panoramic camera (a frame sees all round; width = 2 × height)."""
 PANORAMIC_MIN_OBJECT_PX = 8.0
 """Pixels a 1-m object must span for a captioner to name it: this sets a panorama's range."""
+
+
+def is_panoramic(profile: Mapping[str, Any] | None) -> bool:
+    """Whether a camera profile is a 360° equirectangular camera: ``projection`` says so, or
+    a ``fov_deg`` of 360 without a projection."""
+    if not profile:
+        return False
+    projection = profile.get("projection")
+    if projection is not None:
+        return str(projection).lower() == EQUIRECTANGULAR
+    try:
+        return float(profile.get("fov_deg", 0.0)) == 360.0
+    except (TypeError, ValueError):
+        return False
 
 
 def panoramic_range_m(width_px: int, *, min_object_px: float = PANORAMIC_MIN_OBJECT_PX) -> float:

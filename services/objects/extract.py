@@ -133,16 +133,88 @@ def normalise_label(text: str) -> str:
 
 
 def extract_captions(captions: Sequence[str]) -> list[tuple[Mention, ...]]:
-    """The mentions of each caption (tagged in one spaCy batch; repeated captions cached)."""
+    """The mentions of each caption (repeated captions cached).
+
+    Captions are tokenised by spaCy; a caption all of whose tokens spaCy has tagged the same
+    way every time, at least :data:`TAG_MEMO_MIN` times, takes those tags from the memo
+    (:class:`_TagMemo`); the rest are tagged by the pipeline in one batch.
+    """
     out: list[tuple[Mention, ...] | None] = [_cached.get(c) for c in captions]
     todo = sorted({c for c, m in zip(captions, out, strict=True) if m is None})
     if todo:
         nlp = _tagger()
         with _pipe_lock:  # spaCy pipelines are not documented as thread-safe
-            tagged = [[_token(t.text, t.lower_, t.tag_) for t in d] for d in nlp.pipe(todo)]
+            docs = [nlp.tokenizer(c) for c in todo]
+            tagged: list[list[_Token] | None] = [_memo.tags(d) for d in docs]
+            miss = [i for i, t in enumerate(tagged) if t is None]
+            for i, d in zip(miss, nlp.pipe(docs[i] for i in miss), strict=True):
+                toks = [_token(t.text, t.lower_, t.tag_) for t in d]
+                _memo.learn(toks)
+                tagged[i] = toks
         for text, toks in zip(todo, tagged, strict=True):
+            assert toks is not None
             _remember(text, tuple(_chunk(toks)))
     return [m if m is not None else _cached[c] for c, m in zip(captions, out, strict=True)]
+
+
+TAG_MEMO_MIN = 3  # times spaCy must give a token one tag (and never another) before reuse
+
+
+class _TagMemo:
+    """The tag spaCy gives a token, once it gave it that tag often enough and never another.
+
+    Tagging is ≈ 2 ms a caption on one core, the bulk of an object-index update; captions
+    reuse a small vocabulary. A word spaCy tagged alike in every context so far is tagged the
+    same way again (its text is the key); a word it tagged two ways ("above": IN / RB) is
+    keyed by its neighbours too (previous, itself, next), and a trigram spaCy also tagged two
+    ways stays with spaCy for good. A caption with any token not settled goes to spaCy.
+    """
+
+    def __init__(self) -> None:
+        # key → (tag, times); tag "" = seen with two tags. Keys: a text, or (prev, text, next)
+        self.seen: dict[Any, tuple[str, int]] = {}
+
+    def _settled(self, key: Any) -> str | None:
+        got = self.seen.get(key)
+        if got is None or got[1] < TAG_MEMO_MIN:
+            return None
+        return got[0]
+
+    def tags(self, doc: Any) -> list[_Token] | None:
+        texts = [t.text for t in doc]
+        out: list[_Token] = []
+        for i, t in enumerate(doc):
+            tag = self._settled(t.text)
+            if tag == "":  # ambiguous alone: its context decides
+                tag = self._settled(_context(texts, i))
+            if not tag:
+                return None
+            out.append(_token(t.text, t.lower_, tag))
+        return out
+
+    def learn(self, toks: Sequence[_Token]) -> None:
+        if len(self.seen) > 4 * _CACHE_MAX:
+            self.seen.clear()
+        texts = [t.text for t in toks]
+        for i, t in enumerate(toks):
+            self._count(t.text, t.tag)
+            self._count(_context(texts, i), t.tag)
+
+    def _count(self, key: Any, tag: str) -> None:
+        got = self.seen.get(key)
+        if got is None:
+            self.seen[key] = (tag, 1)
+        elif got[0] == tag:
+            self.seen[key] = (tag, got[1] + 1)
+        elif got[0]:
+            self.seen[key] = ("", TAG_MEMO_MIN)
+
+
+def _context(texts: Sequence[str], i: int) -> tuple[str, str, str]:
+    return (texts[i - 1] if i else "", texts[i], texts[i + 1] if i + 1 < len(texts) else "")
+
+
+_memo = _TagMemo()
 
 
 _cached: dict[str, tuple[Mention, ...]] = {}

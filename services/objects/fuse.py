@@ -62,14 +62,16 @@ class Track:
     observations: int
     colours: Counter[str] = field(default_factory=Counter)
     touched: bool = False
+    # cached: the majority label and colour (recounted only when another word gains), and the
+    # phrase whose embedding ``vec`` is
+    label: str = field(init=False, default="")
+    colour: str | None = field(init=False, default=None)
+    vec_key: str = field(init=False, default="")
 
-    @property
-    def label(self) -> str:
-        return self.labels.most_common(1)[0][0]
-
-    @property
-    def colour(self) -> str | None:
-        return self.colours.most_common(1)[0][0] if self.colours else None
+    def __post_init__(self) -> None:
+        self.label = self.labels.most_common(1)[0][0]
+        self.colour = self.colours.most_common(1)[0][0] if self.colours else None
+        self.vec_key = self.label
 
     def absorb(self, m: FusedMention) -> None:
         """Inverse-variance update of the position; the radius never drops below half the
@@ -82,8 +84,12 @@ class Track:
         self.weight = total
         self.radius_m = max(1.0 / math.sqrt(total), min(self.radius_m, 0.5 * m.radius_m))
         self.labels[m.phrase] += 1
+        if m.phrase != self.label:
+            self.label = self.labels.most_common(1)[0][0]
         if m.colour:
             self.colours[m.colour] += 1
+            if m.colour != self.colour:
+                self.colour = self.colours.most_common(1)[0][0]
         self.observations += 1
         self.touched = True
 
@@ -137,40 +143,64 @@ class Grid:
 
 
 class Fuser:
-    """Tracks of one update (loaded candidates plus the ones it creates) behind a grid."""
+    """Tracks of one update (loaded candidates plus the ones it creates) behind a grid.
+
+    A frame has a few mentions and a few candidates, so its cost is plain Python over the
+    pairs (numpy's per-call overhead on such tiny arrays cost ~3x more, measured); phrase
+    similarities are cached per pair of phrases, as a memory's vocabulary is small.
+    """
 
     def __init__(self, tracks: Sequence[Track], vec_of: dict[str, np.ndarray]) -> None:
         self.tracks: list[Track] = list(tracks)
         self.vec_of = vec_of  # phrase -> unit embedding (labels change as support grows)
         self.grid = Grid()
+        self._vecs: dict[str, np.ndarray] = dict(vec_of)
+        for t in self.tracks:
+            self._vecs.setdefault(t.vec_key, t.vec)
+        self._sims: dict[tuple[str, str], float] = {}
         for i, t in enumerate(self.tracks):
             self.grid.put(i, t.x, t.y)
         # the widest track radius so far bounds the candidate search exactly: no gate
         # sqrt(r_m² + r_t²) + margin reaches further than r_m + max r_t + margin
         self.max_radius_m = max((t.radius_m for t in self.tracks), default=0.0)
 
+    def _sim(self, a: str, b: str) -> float:
+        key = (a, b) if a <= b else (b, a)
+        got = self._sims.get(key)
+        if got is None:
+            got = float(np.dot(self._vecs[a], self._vecs[b]))
+            self._sims[key] = got
+        return got
+
     def assign_frame(self, mentions: Sequence[FusedMention]) -> list[int]:
         """Fuse one frame's mentions; returns the track index each one joined or started."""
         if not mentions:
             return []
+        for m in mentions:
+            self._vecs.setdefault(m.phrase, m.vec)
         reach = max(m.radius_m for m in mentions) + self.max_radius_m + GATE_MARGIN_M
-        cands = sorted(
-            {i for m in mentions for i in self.grid.near(m.x, m.y, reach)}
-        )  # every track any of the frame's mentions could be gated to
+        spots = {(m.x, m.y) for m in mentions}  # a caption's mentions share the footprint
+        cands = sorted({i for x, y in spots for i in self.grid.near(x, y, reach)})
         result = [-1] * len(mentions)
         if cands:
             cost = self._cost(mentions, cands)
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols, strict=True):
-                if cost[r, c] < _INFEASIBLE:
-                    result[r] = cands[c]
+            if len(mentions) == 1:
+                best = min(range(len(cands)), key=cost[0].__getitem__)
+                if cost[0][best] < _INFEASIBLE:
+                    result[0] = cands[best]
+            else:
+                rows, cols = linear_sum_assignment(np.array(cost))
+                for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                    if cost[r][c] < _INFEASIBLE:
+                        result[r] = cands[c]
         for r, m in enumerate(mentions):
             if result[r] >= 0:
                 track = self.tracks[result[r]]
                 before = track.label
                 track.absorb(m)
-                if track.label != before:
-                    track.vec = self.vec_of.get(track.label, track.vec)
+                if track.label != before and track.label in self.vec_of:
+                    track.vec = self.vec_of[track.label]
+                    track.vec_key = track.label
             else:
                 self.tracks.append(new_track(m))
                 result[r] = len(self.tracks) - 1
@@ -179,28 +209,27 @@ class Fuser:
             self.max_radius_m = max(self.max_radius_m, t.radius_m)
         return result
 
-    def _cost(self, mentions: Sequence[FusedMention], cands: Sequence[int]) -> np.ndarray:
+    def _cost(self, mentions: Sequence[FusedMention], cands: Sequence[int]) -> list[list[float]]:
         """``(mentions, candidates)`` cost: (1 − similarity) + distance / gate; gated pairs
         and pairs of another kind are infeasible."""
+        out: list[list[float]] = []
         tracks = [self.tracks[i] for i in cands]
-        mv = np.stack([m.vec for m in mentions])
-        tv = np.stack([t.vec for t in tracks])
-        sim = mv @ tv.T
-        colours = [t.colour for t in tracks]  # one most_common per track, not per pair
-        for r, m in enumerate(mentions):
-            for c, t in enumerate(tracks):
-                if m.phrase in t.labels:
-                    sim[r, c] = 1.0
-                if m.colour and colours[c] and m.colour != colours[c]:
-                    sim[r, c] -= COLOUR_CONFLICT_PENALTY
-        mxy = np.array([[m.x, m.y] for m in mentions])
-        txy = np.array([[t.x, t.y] for t in tracks])
-        dist = np.linalg.norm(mxy[:, None, :] - txy[None, :, :], axis=2)
-        mr = np.array([m.radius_m for m in mentions])[:, None]
-        tr = np.array([t.radius_m for t in tracks])[None, :]
-        gate = np.sqrt(mr**2 + tr**2) + GATE_MARGIN_M
-        precise = (mr <= PRECISE_RADIUS_M) & (tr <= PRECISE_RADIUS_M)
-        need = np.where(precise, PRECISE_SAME_KIND_SIMILARITY, SAME_KIND_SIMILARITY)
-        cost = (1.0 - np.minimum(sim, 1.0)) + dist / gate
-        cost[(sim < need) | (dist > gate)] = _INFEASIBLE
-        return cost
+        for m in mentions:
+            row: list[float] = []
+            m_precise = m.radius_m <= PRECISE_RADIUS_M
+            for t in tracks:
+                gate = math.sqrt(m.radius_m**2 + t.radius_m**2) + GATE_MARGIN_M
+                dist = math.hypot(m.x - t.x, m.y - t.y)
+                if dist > gate:
+                    row.append(_INFEASIBLE)
+                    continue
+                sim = 1.0 if m.phrase in t.labels else self._sim(m.phrase, t.vec_key)
+                if m.colour and t.colour and m.colour != t.colour:
+                    sim -= COLOUR_CONFLICT_PENALTY
+                precise = m_precise and t.radius_m <= PRECISE_RADIUS_M
+                if sim < (PRECISE_SAME_KIND_SIMILARITY if precise else SAME_KIND_SIMILARITY):
+                    row.append(_INFEASIBLE)
+                    continue
+                row.append((1.0 - min(sim, 1.0)) + dist / gate)
+            out.append(row)
+        return out

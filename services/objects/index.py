@@ -19,11 +19,16 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from sqlalchemy import delete, insert, select
+from scipy.spatial import cKDTree
+from sqlalchemy import bindparam, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from services.db.models import Frame, Memory, Uav
-from services.geometry import footprint_half_extents_m
+from services.geometry import (
+    footprint_half_extents_m,
+    is_panoramic,
+    panoramic_ground_radius_m,
+)
 from services.objects import vectors
 from services.objects.extract import Mention, detection_mentions, extract_captions
 from services.objects.fuse import (
@@ -50,7 +55,9 @@ FRAME_MERGE_SIMILARITY = 0.6
 DETECTION_RADIUS_M = 3.0  # a projected box centre: metres, not a footprint
 MIN_CAPTION_RADIUS_M = 5.0
 DEFAULT_FOV_DEG, DEFAULT_ASPECT = 90.0, 0.75  # a camera profile that says nothing
+DEFAULT_PANORAMA_WIDTH_PX = 1920  # a 360° profile without a width
 CHUNK = 500
+VECTOR_SYNC_ROWS = 2000  # deferred Milvus instance rows written in one bulk upsert
 _SQL_IN = 900
 
 _vec_cache: dict[tuple[str, str], np.ndarray] = {}
@@ -92,8 +99,19 @@ def phrase_vectors(embedder: Any, phrases: Sequence[str]) -> dict[str, np.ndarra
 
 
 def caption_radius_m(profile: dict[str, Any] | None, altitude_m: float) -> float:
-    """Half diagonal of the frame's nadir footprint: a caption puts its objects somewhere in it."""
+    """How far from the camera's ground point a caption's objects can be: the half diagonal
+    of a nadir footprint, or the radius of the ground disc a 360° frame resolves
+    (``services.geometry.panoramic_ground_radius_m``; both centred under the camera)."""
     profile = profile or {}
+    if is_panoramic(profile):
+        try:
+            width = int(profile["width"])
+            if width <= 0:
+                raise ValueError
+        except (KeyError, TypeError, ValueError):
+            width = DEFAULT_PANORAMA_WIDTH_PX
+        disc = float(panoramic_ground_radius_m(max(altitude_m, 0.0), width))
+        return max(disc, MIN_CAPTION_RADIUS_M)
     try:
         w, h = int(profile["width"]), int(profile["height"])
         fov = float(profile["fov_deg"])
@@ -172,25 +190,36 @@ def _collect(session: Session, frames: Sequence[Frame], embedder: Any) -> list[_
     return out
 
 
-def _load_tracks(
-    session: Session, items: Sequence[_FrameMentions], embedder: Any
-) -> tuple[list[Track], list[ObjectInstance]]:
-    """Instances within reach of any mention of the update: one indexed box query."""
+_TRACK_COLUMNS = [
+    getattr(ObjectInstance, c)
+    for c in (
+        "id", "label", "labels", "colours", "x", "y", "z", "radius_m", "weight", "observations",
+    )
+]  # fmt: skip
+
+
+def _load_tracks(session: Session, items: Sequence[_FrameMentions], embedder: Any) -> list[Track]:
+    """Instances within reach of any mention of the update: one indexed box query (plain
+    rows, not ORM objects), then only those some mention's widest gate could reach (a k-d
+    tree of the mentions): a UAV's batch spans a long strip, its box far more."""
     pts = [(m.x, m.y, m.radius_m) for it in items for m in it.fused]
     if not pts:
-        return [], []
+        return []
     arr = np.array(pts)
     reach = float(arr[:, 2].max()) + MAX_INSTANCE_RADIUS_M + GATE_MARGIN_M
-    rows = list(
-        session.scalars(
-            select(ObjectInstance).where(
-                ObjectInstance.x.between(float(arr[:, 0].min()) - reach, arr[:, 0].max() + reach),
-                ObjectInstance.y.between(float(arr[:, 1].min()) - reach, arr[:, 1].max() + reach),
-            )
+    rows = session.execute(
+        select(*_TRACK_COLUMNS).where(
+            ObjectInstance.x.between(float(arr[:, 0].min()) - reach, arr[:, 0].max() + reach),
+            ObjectInstance.y.between(float(arr[:, 1].min()) - reach, arr[:, 1].max() + reach),
         )
-    )
+    ).all()
+    if rows:
+        xy = np.array([(r.x, r.y) for r in rows])
+        gap, _ = cKDTree(arr[:, :2]).query(xy, k=1)
+        limit = np.array([r.radius_m for r in rows]) + float(arr[:, 2].max()) + GATE_MARGIN_M
+        rows = [r for r, keep in zip(rows, (gap <= limit).tolist(), strict=True) if keep]
     labels = phrase_vectors(embedder, [r.label for r in rows])
-    tracks = [
+    return [
         Track(
             id=r.id,
             labels=Counter(r.labels or {r.label: r.observations}),
@@ -205,7 +234,6 @@ def _load_tracks(
         )
         for r in rows
     ]
-    return tracks, rows
 
 
 def _bump(session: Session, max_round: int | None) -> int:
@@ -250,8 +278,10 @@ def update_from_frames(
 ) -> int:
     """Fuse the mentions of newly stored frames into the index; returns instances touched.
 
-    Commits nothing itself (the caller's edge does); flushes so instance ids exist for the
-    Milvus rows, which are written last and only for new or relabelled instances.
+    Commits nothing itself (the caller's edge does); flushes so instance ids exist. The
+    instances' Milvus rows are deferred (:func:`sync_vectors`): written once
+    :data:`VECTOR_SYNC_ROWS` new or relabelled instances have piled up in this process, and by
+    any reader that needs the collection, rebuilds and catch-ups.
     """
     frames = _pending_frames(session, frame_ids)
     if not frames:
@@ -262,11 +292,73 @@ def update_from_frames(
         t, r = _update_chunk(session, embedder, frames[start : start + CHUNK])
         touched |= t
         relabelled.update(r)
-    vecs = phrase_vectors(embedder, list(relabelled.values()))
-    vectors.upsert(
-        store, [{"id": i, "label": p, "embedding": vecs[p]} for i, p in relabelled.items()]
-    )
+    key = _store_key(store)
+    _unsynced[key] = _unsynced.get(key, 0) + len(relabelled)
+    if _unsynced[key] >= VECTOR_SYNC_ROWS:
+        sync_vectors(session, store=store, embedder=embedder)
     return len(touched)
+
+
+_unsynced: dict[tuple[int, str], int] = {}  # per store: instances relabelled since a sync
+
+
+def _store_key(store: Any) -> tuple[int, str]:
+    return id(getattr(store, "client", store)), str(getattr(store, "prefix", ""))
+
+
+def sync_vectors(session: Session, *, store: Any, embedder: Any) -> int:
+    """Write the Milvus rows of every instance touched since the collection's sync mark;
+    returns rows written.
+
+    The mark (``vectors.MARK_ID``) holds the index version the collection is complete for;
+    the instances with a later ``version`` are read from SQL and upserted in bulk, then the
+    mark moves. Idempotent and safe from any process: a crash between the two only rewrites
+    rows next time. Flushes the session first so its own uncommitted instances count.
+    """
+    session.flush()
+    version = index_version(session)
+    done = vectors.synced_version(store)
+    _unsynced[_store_key(store)] = 0
+    if done >= version:
+        return 0
+    rows = session.execute(
+        select(ObjectInstance.id, ObjectInstance.label).where(ObjectInstance.version > done)
+    ).all()
+    vecs = phrase_vectors(embedder, [r.label for r in rows])
+    vectors.upsert(
+        store, [{"id": r.id, "label": r.label, "embedding": vecs[r.label]} for r in rows]
+    )
+    vectors.mark_synced(store, version)
+    return len(rows)
+
+
+def _write_tracks(session: Session, tracks: Sequence[Track], version: int) -> list[int | None]:
+    """Write the touched tracks (one executemany UPDATE, one multi-row INSERT … RETURNING for
+    the new ones); returns every track's instance id (None: untouched and new, never)."""
+
+    def row(t: Track) -> dict[str, Any]:
+        return {
+            "label": t.label[:MAX_PHRASE_CHARS], "labels": dict(t.labels),
+            "colours": dict(t.colours), "x": t.x, "y": t.y, "z": t.z, "radius_m": t.radius_m,
+            "weight": t.weight, "observations": t.observations, "version": version,
+        }  # fmt: skip
+
+    table = ObjectInstance.__table__
+    old = [{"b_id": t.id, **row(t)} for t in tracks if t.touched and t.id is not None]
+    if old:
+        stmt = (
+            update(table)
+            .where(table.c.id == bindparam("b_id"))
+            .values(**{k: bindparam(k) for k in old[0] if k != "b_id"}, updated_at=func.now())
+        )
+        session.execute(stmt, old)
+    fresh = [i for i, t in enumerate(tracks) if t.id is None]
+    if fresh:
+        stmt = insert(table).returning(table.c.id, sort_by_parameter_order=True)
+        new_ids = session.execute(stmt, [row(tracks[i]) for i in fresh]).scalars().all()
+        for i, iid in zip(fresh, new_ids, strict=True):
+            tracks[i].id = int(iid)
+    return [t.id for t in tracks]
 
 
 def _update_chunk(
@@ -275,53 +367,36 @@ def _update_chunk(
     """Fuse one chunk; returns (instances touched, {new or relabelled instance: label})."""
     items = _collect(session, frames, embedder)
     vecs = phrase_vectors(embedder, [m.phrase for it in items for m in it.fused])
-    tracks, rows = _load_tracks(session, items, embedder)
+    tracks = _load_tracks(session, items, embedder)
     labels_before = [t.label for t in tracks]
     fuser = Fuser(tracks, vecs)
     assigned = [fuser.assign_frame(it.fused) for it in items]
     version = _bump(session, max((it.round_id for it in items), default=None))
-    # write touched / new instances, then observations that point at them
-    orm: list[ObjectInstance | None] = [*rows, *[None] * (len(fuser.tracks) - len(rows))]
-    for idx, track in enumerate(fuser.tracks):
-        if not track.touched:
-            continue
-        inst = orm[idx]
-        if inst is None:
-            inst = ObjectInstance()
-            session.add(inst)
-            orm[idx] = inst
-        inst.label = track.label[:MAX_PHRASE_CHARS]
-        inst.labels = dict(track.labels)
-        inst.colours = dict(track.colours)
-        inst.x, inst.y, inst.z = track.x, track.y, track.z
-        inst.radius_m, inst.weight = track.radius_m, track.weight
-        inst.observations, inst.version = track.observations, version
-    session.flush()
-    touched = {i.id for i, t in zip(orm, fuser.tracks, strict=True) if i is not None and t.touched}
+    ids = _write_tracks(session, fuser.tracks, version)
+    touched = {ids[i] for i, t in enumerate(fuser.tracks) if t.touched}
     relabelled = {
-        i.id: i.label
-        for idx, (i, t) in enumerate(zip(orm, fuser.tracks, strict=True))
-        if i is not None and t.touched and (idx >= len(rows) or labels_before[idx] != t.label)
+        ids[i]: t.label[:MAX_PHRASE_CHARS]
+        for i, t in enumerate(fuser.tracks)
+        if t.touched and (i >= len(tracks) or labels_before[i] != t.label)
     }
     obs: list[dict[str, Any]] = []
     marks: list[dict[str, Any]] = []
     for it, joined in zip(items, assigned, strict=True):
         f = it.frame
         for k, (m, fm, idx) in enumerate(zip(it.mentions, it.fused, joined, strict=True)):
-            inst = orm[idx]
-            assert inst is not None
             obs.append(
                 dict(
-                    instance_id=inst.id, frame_id=f.id, mention_index=k, uav_id=f.uav_id,
+                    instance_id=ids[idx], frame_id=f.id, mention_index=k, uav_id=f.uav_id,
                     round_id=it.round_id, time=f.time, x=fm.x, y=fm.y, z=fm.z,
                     radius_m=fm.radius_m, phrase=fm.phrase[:MAX_PHRASE_CHARS], source=m.source,
                     score=m.score, attributes=m.attributes,
                 )
             )  # fmt: skip
         marks.append({"frame_id": f.id, "mentions": len(it.mentions), "version": version})
+    # Core inserts on the tables (executemany): the ORM's bulk path costs ~5x more per row
     if obs:
-        session.execute(insert(ObjectObservation), obs)
-    session.execute(insert(ObjectFrame), marks)
+        session.execute(insert(ObjectObservation.__table__), obs)
+    session.execute(insert(ObjectFrame.__table__), marks)
     return touched, relabelled
 
 
@@ -349,6 +424,7 @@ def rebuild(session: Session, *, store: Any, embedder: Any) -> int:
         last = ids[-1]
         update_from_frames(session, store=store, embedder=embedder, frame_ids=ids)
     _bump(session, None)
+    sync_vectors(session, store=store, embedder=embedder)
     return len(list(session.scalars(select(ObjectInstance.id))))
 
 
@@ -374,6 +450,7 @@ def catch_up(session: Session, *, store: Any, embedder: Any, limit: int | None =
         last = ids[-1]
         update_from_frames(session, store=store, embedder=embedder, frame_ids=ids)
         done += len(ids)
+    sync_vectors(session, store=store, embedder=embedder)
     return done
 
 

@@ -30,6 +30,7 @@ from services.objects.index import (
     on_frames_stored,
     phrase_vectors,
     rebuild,
+    sync_vectors,
     update_from_frames,
 )
 from services.objects.models import ObjectInstance, ObjectObservation
@@ -53,6 +54,7 @@ __all__ = [
     "rebuild",
     "search_objects",
     "search_page",
+    "sync_vectors",
     "update_from_frames",
 ]
 
@@ -229,7 +231,7 @@ def _text_similarities(session: Session, store: Any, embedder: Any, text: str) -
 
     phrase = query_phrase(text)
     vec = phrase_vectors(embedder, [phrase])[phrase]
-    table = _label_table(session, embedder)
+    table = _label_table(session, store, embedder)
     if table.matrix is not None:
         cos = table.matrix @ vec
         sims = {i: float(c) for i, c in zip(table.ids, cos.tolist(), strict=True)}
@@ -259,11 +261,12 @@ class _LabelTable:
 _label_tables: dict[tuple[str, str, int, int], _LabelTable] = {}
 
 
-def _label_table(session: Session, embedder: Any) -> _LabelTable:
+def _label_table(session: Session, store: Any, embedder: Any) -> _LabelTable:
     """Instance labels and phrases, read once per index version (not a scan per query).
 
     Keyed by database, model, index version and highest instance id (two indexed single-row
-    reads); every update bumps the version.
+    reads); every update bumps the version. An index too large for the in-process matrix is
+    searched in Milvus, whose deferred rows are brought up to this version first.
     """
     top = session.scalar(select(func.max(ObjectInstance.id))) or 0
     bind = session.get_bind()
@@ -280,7 +283,9 @@ def _label_table(session: Session, embedder: Any) -> _LabelTable:
         for p in labels or {}:
             by_phrase.setdefault(p, []).append(iid)
     matrix = None
-    if len(rows) <= LOCAL_MAX_INSTANCES:
+    if len(rows) > LOCAL_MAX_INSTANCES:
+        sync_vectors(session, store=store, embedder=embedder)
+    else:
         vecs = phrase_vectors(embedder, [r.label for r in rows])
         dim = int(getattr(embedder, "dim", 0) or 0)
         matrix = np.stack([vecs[r.label] for r in rows]) if rows else np.zeros((0, dim), np.float32)

@@ -1,5 +1,10 @@
 """``<prefix>_objects``: one Milvus row per object instance, its label embedding for text search.
 
+Written lazily (``services.objects.index.sync_vectors``): a row with id :data:`MARK_ID`
+records the object-index version the collection holds every instance of, so the rows of
+instances touched since are found in SQL (``object_instances.version``) and written in bulk,
+durably and from any process, instead of one Milvus round trip per ingested batch.
+
 It goes through the memory store's client and its retry / error translation (``_call``), so a
 Milvus restart looks the same here as for the frame collections.
 """
@@ -16,6 +21,8 @@ from services.memory.store import MAX_K, MemoryStore
 from services.objects.models import MAX_PHRASE_CHARS
 
 _ensured: set[tuple[int, str]] = set()
+MARK_ID = -1  # the sync mark's row: its label is "synced:<index version>"
+_MARK_PREFIX = "synced:"
 
 
 def collection_name(store: MemoryStore) -> str:
@@ -78,9 +85,33 @@ def search(store: MemoryStore, vec: np.ndarray, *, k: int) -> list[tuple[int, fl
         anns_field="embedding",
         limit=max(1, min(int(k), MAX_K)),
         output_fields=["id"],
+        filter=f"id != {MARK_ID}",
     )
     rows = list(res[0]) if res else []
     return [(int(r["id"]), float(r["distance"])) for r in rows]
+
+
+def synced_version(store: MemoryStore) -> int:
+    """The index version the collection was last synced to (0: never)."""
+    name = ensure(store)
+    rows = store._call(store.client.get, name, ids=[MARK_ID], output_fields=["label"])
+    for r in rows or ():
+        label = str(r.get("label", ""))
+        if label.startswith(_MARK_PREFIX):
+            return int(label[len(_MARK_PREFIX) :])
+    return 0
+
+
+def mark_synced(store: MemoryStore, version: int) -> None:
+    """Record that every instance of index ``version`` has its row."""
+    upsert(
+        store,
+        [{"id": MARK_ID, "label": f"{_MARK_PREFIX}{int(version)}", "embedding": _zero(store)}],
+    )
+
+
+def _zero(store: MemoryStore) -> np.ndarray:
+    return np.zeros(store.dim, dtype=np.float32)
 
 
 def drop(store: MemoryStore) -> None:

@@ -152,3 +152,50 @@ def test_detections_survive_a_rewrite_of_the_vector(stack_url, embedder):
     (rec,) = store.get("global", [fid])
     assert [d["label"] for d in rec.detections] == ["fire truck"]
     assert list(rec.detections[0]["position"][:2]) == pytest.approx([30.5, 0.2])
+
+
+def test_panoramic_projection_inverts_the_simulator_boxes():
+    """A 360° (equirectangular) camera's boxes land on their objects (the campus fleet)."""
+    from simulator.generate import generate_scenario
+
+    sc = generate_scenario("campus", seed=3, frames_per_uav=40, detections=True)
+    cams = {u.id: u.camera for u in sc.uavs}
+    assert any(c.panoramic for c in cams.values())
+    objects: dict[str, list[list[float]]] = {}
+    for o in sc.objects:
+        objects.setdefault(o.label, []).append(o.position)
+    errors = []
+    for f in sc.frames:
+        cam = cams[f.uav_id]
+        if not cam.panoramic:
+            continue
+        intr = camera_intrinsics(vars(cam))
+        assert intr is not None and intr.projection == "equirectangular"
+        for d in f.detections or ():
+            xy = project_box(d.bbox, f.pose, intr)
+            if d.label in objects and xy is not None:
+                errors.append(min(math.dist(xy[:2], p[:2]) for p in objects[d.label]))
+    assert len(errors) >= 10
+    assert statistics.median(errors) < 0.1
+    assert sum(e < 3.0 for e in errors) >= 0.8 * len(errors)
+
+
+def test_panoramic_profiles_and_boxes_above_the_horizon():
+    from services.objects.index import caption_radius_m
+
+    pano = {"width": 1920, "height": 960, "fov_deg": 360.0, "pitch_deg": 0.0,
+            "projection": "equirectangular"}  # fmt: skip
+    intr = camera_intrinsics(pano)
+    assert intr == (1920, 960, 360.0, "equirectangular")
+    assert camera_intrinsics({"width": 1920, "height": 960, "fov_deg": 360}) == intr
+    assert camera_intrinsics({**pano, "fov_deg": 180.0}) is None  # a panorama spans 360°
+    pose = [5.0, -2.0, 10.0, 0.0, 0.0, math.pi / 2]
+    # the centre column looks along the heading (+y here); 3/4 of the way down is 45° below
+    pos = project_box([950, 710, 970, 730], pose, intr)
+    assert pos == pytest.approx([5.0, 8.0, 0.0], abs=1e-3)
+    with pytest.raises(InvalidInput, match="horizon"):
+        ground_detections([{"label": "kite", "box": [950, 100, 970, 120]}], pose, intr)
+    # a caption of a panorama places its objects in the ground disc the frame resolves
+    reach = 1920 / (2 * math.pi * 8)  # 38.2 m: where a 1-m object still spans 8 px
+    assert caption_radius_m(pano, 10.0) == pytest.approx(math.sqrt(reach**2 - 10.0**2))
+    assert caption_radius_m(pano, 500.0) == 5.0  # above its range: the minimum
