@@ -360,14 +360,10 @@ def search_objects(
         if sims is not None:
             ids.sort(key=lambda i: (-sims[i], i))
         page = ids[offset : offset + limit]
-        obs = _observations(session, page, flt)
-        return [
-            ObjectHit(object=aggregate(i, obs[i]), similarity=_sim(sims, i))
-            for i in page
-            if i in obs
-        ]
-    obs = _observations(session, ids, flt)
-    objs = [aggregate(i, obs[i]) for i in ids if i in obs]
+        agg = _aggregates(session, page, flt)
+        return [ObjectHit(object=agg[i], similarity=_sim(sims, i)) for i in page if i in agg]
+    agg = _aggregates(session, ids, flt)
+    objs = [agg[i] for i in ids if i in agg]
     if attributes:
         objs = [o for o in objs if _has_attributes(o, attributes)]
     if near is not None:
@@ -379,6 +375,51 @@ def search_objects(
     if sims is not None:
         objs.sort(key=lambda o: (-sims[o.id], o.id))
     return [ObjectHit(object=o, similarity=_sim(sims, o.id)) for o in objs[offset : offset + limit]]
+
+
+_agg_cache: dict[tuple[Any, ...], ObjectInstanceRead] = {}
+_agg_version: dict[str, int] = {}
+AGG_CACHE_MAX = 50000
+
+
+def _aggregates(
+    session: Session, ids: Sequence[int], flt: ObsFilter
+) -> dict[int, ObjectInstanceRead]:
+    """Each instance aggregated under the filters, cached per index version.
+
+    Reading and aggregating an instance's observations is what a family question spends
+    (thousands of rows at 10^4 frames); between two updates of the index the answer for a given
+    filter cannot change, so it is kept in-process, keyed by database, index version and
+    filter, and dropped when the version moves. Returned objects are shared: callers copy
+    before mutating.
+    """
+    bind = session.get_bind()
+    db = f"{bind.url}#{id(bind)}"
+    version = index_version(session)
+    if _agg_version.get(db) != version or len(_agg_cache) >= AGG_CACHE_MAX:
+        for k in [k for k in _agg_cache if k[0] == db]:
+            del _agg_cache[k]
+        if len(_agg_cache) >= AGG_CACHE_MAX:
+            _agg_cache.clear()
+        _agg_version[db] = version
+    fkey = (
+        db, version, flt.time_window, tuple(flt.uav_ids) if flt.uav_ids is not None else None,
+        tuple(flt.rounds) if flt.rounds is not None else None, flt.max_round,
+    )  # fmt: skip
+    out: dict[int, ObjectInstanceRead] = {}
+    todo = []
+    for i in ids:
+        got = _agg_cache.get((*fkey, i))
+        if got is None:
+            todo.append(i)
+        else:
+            out[i] = got
+    if todo:
+        obs = _observations(session, todo, flt)
+        for i in todo:
+            if i in obs:
+                out[i] = _agg_cache[(*fkey, i)] = aggregate(i, obs[i])
+    return out
 
 
 def _sim(sims: dict[int, float] | None, iid: int) -> float:
