@@ -53,3 +53,41 @@ def test_detector_labels() -> None:
         "detection",
     )
     assert detection_mentions([{"label": "car"}]) == []  # no ground position: not placed
+
+
+def test_tag_memo_tags_settled_captions_like_spacy() -> None:
+    """Captions whose every token spaCy tagged alike often enough skip the tagger and give
+    the same mentions; a word tagged two ways is decided by its neighbours."""
+    from services.objects import extract
+
+    templates = [
+        "A {c} car parked above the {p}.", "The {c} bus is above a {p}.",
+        "Seen from above, a {c} van near the {p}.", "A {c} taxi waits at the {p}.",
+    ]  # fmt: skip
+    colours, places = ["red", "blue", "white", "grey"], ["bridge", "school", "road", "park"]
+    # every held-out caption combines words of learnt ones: a colour and a place each seen
+    # with other partners in the same template
+    split: dict[bool, list[str]] = {True: [], False: []}
+    for t in templates:
+        for i, c in enumerate(colours):
+            for j, p in enumerate(places):
+                split[(i + j) % 2 == 0].append(t.format(c=c, p=p))
+    saved_memo, saved_cache = extract._memo, dict(extract._cached)
+    extract._memo = extract._TagMemo()
+    try:
+        extract._cached.clear()
+        learnt = extract.extract_captions(split[True])  # spaCy tags these; the memo learns
+        nlp = extract._tagger()
+        fresh = split[False]
+        settled = [c for c in fresh if extract._memo.tags(nlp.tokenizer(c)) is not None]
+        assert len(settled) >= len(fresh) // 2
+        assert extract._memo.seen["above"][0] == ""  # IN in one template, RB in another
+        via_memo = extract.extract_captions(fresh)
+        extract._memo = extract._TagMemo()  # no memo: spaCy on every caption
+        extract._cached.clear()
+        assert extract.extract_captions(fresh) == via_memo
+        assert learnt and all(learnt)
+    finally:
+        extract._memo = saved_memo
+        extract._cached.clear()
+        extract._cached.update(saved_cache)
