@@ -95,6 +95,8 @@ def merge(out_dir: Path, paths: Sequence[Path], *, name: str | None = None) -> d
         # runs from before issue 18 used the clean captioner and recorded no commit
         perception=" + ".join(sorted({k.get("perception", "clean") for _, k in parts})),
         confirm=bool(parts) and all(k.get("confirm", False) for _, k in parts),
+        # runs from before the check's backoff replayed on the forecast as given
+        check_backoff_db=float(parts[0][1].get("check_backoff_db", 0.0)) if parts else 0.0,
         git_commit=" + ".join(dict.fromkeys(k.get("git_commit") or "unknown" for _, k in parts)),
     )
     return write(out_dir, c, cfg)

@@ -39,7 +39,7 @@ from benchmarks.tables_md import (
     table5_md,
     table6_md,
 )
-from benchmarks.town05 import FORECAST_SIGMA_DB, NO_PLAN, two_timescale
+from benchmarks.town05 import CHECK_BACKOFF_DB, FORECAST_SIGMA_DB, NO_PLAN, two_timescale
 from benchmarks.town05_diag import uav_values
 from demo.evaluation import METHODS, MethodResult
 
@@ -89,6 +89,7 @@ class Config:
     perception: str = "vlm"  # the simulator's caption model: "vlm" or "clean"
     confirm: bool = False  # allowed to run seeds of the pre-registered block (prereg.md)
     forecast_sigma_db: float = FORECAST_SIGMA_DB  # Town05's forecast error (every method)
+    check_backoff_db: float = CHECK_BACKOFF_DB  # MemCen's check: the forecast this much weaker
     git_commit: str = ""  # filled by run(): the commit the run measured
 
     @property
@@ -278,6 +279,7 @@ def _town05_job(s: _RunState, seed: int, w: int) -> None:
             pacing=config.town05_pacing,
             fill=config.town05_fill,
             forecast_sigma_db=config.forecast_sigma_db,
+            backoff_db=config.check_backoff_db,
         )
         if w == fw:  # Table V's rows only: Table VI keeps no details
             for r, d in zip(res, details, strict=True):

@@ -303,7 +303,8 @@ def table5_md(
         "",
         f"Every method's fast timescale is paced by the same forecast channel (planned "
         f"large-scale gains × a log-normal AR(1) error, σ = {config.forecast_sigma_db:g} dB, "
-        "correlation 0.9 per second), which MemCen's pre-flight check also uses; "
+        "correlation 0.9 per second), which MemCen's pre-flight check also uses, "
+        f"{config.check_backoff_db:g} dB weaker; "
         f"'{NO_PLAN}' runs MemCen's solver on the statistics only. Sum rate: the payload of "
         "completed uploads over the window.",
         "",
@@ -383,6 +384,7 @@ def raw_results(
             "perception": config.perception,
             "confirm": config.confirm,
             "forecast_sigma_db": config.forecast_sigma_db,
+            "check_backoff_db": config.check_backoff_db,
             "git_commit": config.git_commit,
         },
         "tests": tests,

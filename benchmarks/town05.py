@@ -55,6 +55,11 @@ FORECAST_RHO = 0.9
 """Forecast-error model (``prereg.md``): the planned large-scale gain times a log-normal
 error per link, AR(1) in dB over the 1-s snapshots (σ, correlation per snapshot)."""
 
+CHECK_BACKOFF_DB = 1.5
+"""MemCen's pre-flight check replays on the forecast this many dB weaker (half the forecast
+error σ): with the 5 % payload margin alone, a 3-dB forecast error lost 1–2 of its uploads
+in flight on 5 of 6 development seeds (``docs/reproducing-the-paper.md``)."""
+
 NO_PLAN = "MemCen (no plan)"
 """The row that runs MemCen's solver on channel statistics only, as the baselines decide."""
 
@@ -149,6 +154,7 @@ def two_timescale(
     pacing: str = "planned",
     fill: bool = True,
     forecast_sigma_db: float = FORECAST_SIGMA_DB,
+    backoff_db: float = CHECK_BACKOFF_DB,
 ) -> list[MethodResult]:
     """Select from channel statistics before the flight, re-allocate power during it.
 
@@ -180,6 +186,7 @@ def two_timescale(
     lets it add UAVs without value while everyone still finishes (``planned.fill``).
     The planned channel is the forecast of :func:`planned_gains` (error ``forecast_sigma_db``),
     the same for every method; the row named :data:`NO_PLAN` skips MemCen's planned check.
+    MemCen's check replays on that forecast ``backoff_db`` weaker (:data:`CHECK_BACKOFF_DB`).
     Sum rate: the payload of the completed uploads over the window (0 when none completes).
     """
     from services.allocation.schedule import PACINGS, POLICIES
@@ -198,7 +205,7 @@ def two_timescale(
         else None
     )
     horizons = _pacing_horizons(trial, plan, times, window, noise, pacing)
-    planned = _planned_body(plan, times, policy, pacing, fill, search, margin)
+    planned = _planned_body(plan, times, policy, pacing, fill, search, margin, backoff_db)
     need = {u: trial.payload_bits[u] - trial.pilot_bits[u] for u in trial.ids}
     fast = _FastTimescale(snapshot_gains, times, window, need, noise, policy, horizons)
     out = []
@@ -287,6 +294,7 @@ def _planned_body(
     fill: bool,
     search: str,
     margin: float | None,
+    backoff_db: float = 0.0,
 ) -> dict[str, Any] | None:
     """The request's ``planned`` channel for MemCen's pre-flight deadline check."""
     return (
@@ -297,6 +305,7 @@ def _planned_body(
             "pacing": pacing,
             "fill": fill,
             "search": search,
+            "backoff_db": float(backoff_db),
             **({"margin": margin} if margin is not None else {}),
         }
         if plan is not None

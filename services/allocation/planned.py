@@ -129,6 +129,7 @@ def check_decision(
     search: str = "exact",
     pacing: str = "planned",
     fill: bool = True,
+    backoff_db: float = 0.0,
 ) -> Decision:
     """The decision made deliverable on the planned channel (value and priority η·QoM).
 
@@ -141,6 +142,9 @@ def check_decision(
     channel (``schedule.pacing_horizons_s``), ``"flat"`` against the time left. ``fill`` then
     adds UAVs without value, highest η first, while every upload still finishes
     (``schedule.fill_deliverable``): the objective is indifferent to them, the questions not.
+    ``backoff_db`` replays on every gain that much weaker than predicted (the pacing horizons
+    stay the prediction's, as the flight paces on it): a forecast with a dB-scale error is
+    checked on a pessimistic version of itself, where a payload margin alone is too small.
     The returned decision has the minimal powers of the kept set on the request's
     (statistical) gains, and ``diagnostics["planned_check"]`` says what changed and what the
     replay predicts:
@@ -151,6 +155,8 @@ def check_decision(
     _check_options(policy, search, pacing)
     t0 = time.perf_counter()
     gs, times = validate_series(instance, gains_series, times_s)
+    if not (np.isfinite(backoff_db) and backoff_db >= 0):
+        raise ValueError(f"backoff_db must be a finite number >= 0, got {backoff_db!r}")
     ids = instance.ids
     need = instance.payload_bits - instance.pilot_bits
     w = instance.weights
@@ -169,6 +175,7 @@ def check_decision(
         else None
     )
     paced = {"policy": policy, "margin": margin, "horizons_s": horizons}
+    gs = [g * 10.0 ** (-backoff_db / 10.0) for g in gs]  # checked on the pessimistic forecast
     chosen = decision.selected.copy()
     on_stats = decision.diagnostics.get("delivered", np.flatnonzero(chosen).tolist())
     start = chosen & np.isin(np.arange(instance.k), list(on_stats))
@@ -193,6 +200,7 @@ def check_decision(
     report = _planned_report(
         ids, masks, left, need, margin, policy, pacing, searched, gs, times, window
     )
+    report["backoff_db"] = float(backoff_db)
     diagnostics = {**decision.diagnostics, "planned_check": report}
     diagnostics.pop("delivered", None)
     if drops:
@@ -201,6 +209,8 @@ def check_decision(
             "the set that finishes on the planned channel does not fit the request's statistical "
             f"gains: {[ids[i] for i in drops]} get no power there",
         ]
+        # the set still flies (its powers come per snapshot); named, so the 0 W is not a bug
+        diagnostics["dropped"] = [ids[i] for i in drops]
     report["time_s"] = time.perf_counter() - t0
     out = make_decision(instance, keep, p, diagnostics=diagnostics)
     got = delivered_mask(instance, p) & keep

@@ -149,6 +149,14 @@ class PlannedChannel(BaseModel):
     margin: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = Field(
         default=0.05, description="Payload padding for the fading the prediction leaves out."
     )
+    backoff_db: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = Field(
+        default=0.0,
+        description=(
+            "Replay the check on every predicted gain this many dB weaker (the pacing stays "
+            "on the prediction): for a forecast with an error of a few dB, which a payload "
+            "margin of a few per cent does not cover."
+        ),
+    )
     policy: Literal["eager", "jit"] = Field(
         default="eager",
         description="Fast-timescale rule replayed: eager spends the leftover budget, jit not.",

@@ -216,6 +216,7 @@ def allocate(req: AllocateRequest, settings: Settings) -> AllocateResponse:
             search=req.planned.search,
             pacing=req.planned.pacing,
             fill=req.planned.fill,
+            backoff_db=req.planned.backoff_db,
         )
     return to_response(instance, decision)
 

@@ -76,6 +76,18 @@ def test_a_late_blockage_spares_an_upload_that_finishes_before_it(allocation_url
     assert sorted(r.json()["selected"]) == ["uav-01", "uav-02"]
 
 
+def test_a_backoff_checks_the_set_on_a_weaker_forecast(allocation_url: str) -> None:
+    # both finish on the forecast as given; 30 dB weaker, the pair no longer does
+    plain = post(allocation_url, {**EXAMPLE_REQUEST, "planned": planned(None)}).json()
+    weak = post(allocation_url, {**EXAMPLE_REQUEST, "planned": {**planned(None), "backoff_db": 30}})
+    assert weak.status_code == 200, weak.text
+    check = weak.json()["diagnostics"]["planned_check"]
+    assert plain["diagnostics"]["planned_check"]["backoff_db"] == 0.0
+    assert check["backoff_db"] == 30.0
+    assert sorted(plain["selected"]) == ["uav-01", "uav-02"]
+    assert len(weak.json()["selected"]) < 2 and check["dropped"]
+
+
 def test_snapshots_after_the_deadline_are_not_replayed(allocation_url: str) -> None:
     # a plan that outlasts the upload window: the last snapshot starts after T − T_Pilot
     body = {**EXAMPLE_REQUEST, "planned": planned()}
@@ -100,6 +112,7 @@ def _bad(**planned_fields: object) -> dict:
         (_bad(gains=[[[1e-9, 0, 0]] * 3] * 6), "planned.gains"),
         (_bad(gains=[[[1e-9, -1.0], [0.0, 1e-9]]] * 6), "greater than or equal"),
         (_bad(margin=2.0), "margin"),
+        (_bad(backoff_db=-1.0), "backoff_db"),
         (_bad(policy="later"), "policy"),
         (_bad(times_s=[float(t) for t in range(MAX_PLANNED_SNAPSHOTS + 1)]), "times_s"),
         ({**_bad(), "solver": "comcen"}, "baseline"),
