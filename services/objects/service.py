@@ -30,6 +30,7 @@ from services.objects.index import (
     on_frames_stored,
     phrase_vectors,
     rebuild,
+    sync_vectors,
     update_from_frames,
 )
 from services.objects.models import ObjectInstance, ObjectObservation
@@ -53,6 +54,7 @@ __all__ = [
     "rebuild",
     "search_objects",
     "search_page",
+    "sync_vectors",
     "update_from_frames",
 ]
 
@@ -229,7 +231,7 @@ def _text_similarities(session: Session, store: Any, embedder: Any, text: str) -
 
     phrase = query_phrase(text)
     vec = phrase_vectors(embedder, [phrase])[phrase]
-    table = _label_table(session, embedder)
+    table = _label_table(session, store, embedder)
     if table.matrix is not None:
         cos = table.matrix @ vec
         sims = {i: float(c) for i, c in zip(table.ids, cos.tolist(), strict=True)}
@@ -259,11 +261,12 @@ class _LabelTable:
 _label_tables: dict[tuple[str, str, int, int], _LabelTable] = {}
 
 
-def _label_table(session: Session, embedder: Any) -> _LabelTable:
+def _label_table(session: Session, store: Any, embedder: Any) -> _LabelTable:
     """Instance labels and phrases, read once per index version (not a scan per query).
 
     Keyed by database, model, index version and highest instance id (two indexed single-row
-    reads); every update bumps the version.
+    reads); every update bumps the version. An index too large for the in-process matrix is
+    searched in Milvus, whose deferred rows are brought up to this version first.
     """
     top = session.scalar(select(func.max(ObjectInstance.id))) or 0
     bind = session.get_bind()
@@ -280,7 +283,9 @@ def _label_table(session: Session, embedder: Any) -> _LabelTable:
         for p in labels or {}:
             by_phrase.setdefault(p, []).append(iid)
     matrix = None
-    if len(rows) <= LOCAL_MAX_INSTANCES:
+    if len(rows) > LOCAL_MAX_INSTANCES:
+        sync_vectors(session, store=store, embedder=embedder)
+    else:
         vecs = phrase_vectors(embedder, [r.label for r in rows])
         dim = int(getattr(embedder, "dim", 0) or 0)
         matrix = np.stack([vecs[r.label] for r in rows]) if rows else np.zeros((0, dim), np.float32)
@@ -355,14 +360,10 @@ def search_objects(
         if sims is not None:
             ids.sort(key=lambda i: (-sims[i], i))
         page = ids[offset : offset + limit]
-        obs = _observations(session, page, flt)
-        return [
-            ObjectHit(object=aggregate(i, obs[i]), similarity=_sim(sims, i))
-            for i in page
-            if i in obs
-        ]
-    obs = _observations(session, ids, flt)
-    objs = [aggregate(i, obs[i]) for i in ids if i in obs]
+        agg = _aggregates(session, page, flt)
+        return [ObjectHit(object=agg[i], similarity=_sim(sims, i)) for i in page if i in agg]
+    agg = _aggregates(session, ids, flt)
+    objs = [agg[i] for i in ids if i in agg]
     if attributes:
         objs = [o for o in objs if _has_attributes(o, attributes)]
     if near is not None:
@@ -374,6 +375,51 @@ def search_objects(
     if sims is not None:
         objs.sort(key=lambda o: (-sims[o.id], o.id))
     return [ObjectHit(object=o, similarity=_sim(sims, o.id)) for o in objs[offset : offset + limit]]
+
+
+_agg_cache: dict[tuple[Any, ...], ObjectInstanceRead] = {}
+_agg_version: dict[str, int] = {}
+AGG_CACHE_MAX = 50000
+
+
+def _aggregates(
+    session: Session, ids: Sequence[int], flt: ObsFilter
+) -> dict[int, ObjectInstanceRead]:
+    """Each instance aggregated under the filters, cached per index version.
+
+    Reading and aggregating an instance's observations is what a family question spends
+    (thousands of rows at 10^4 frames); between two updates of the index the answer for a given
+    filter cannot change, so it is kept in-process, keyed by database, index version and
+    filter, and dropped when the version moves. Returned objects are shared: callers copy
+    before mutating.
+    """
+    bind = session.get_bind()
+    db = f"{bind.url}#{id(bind)}"
+    version = index_version(session)
+    if _agg_version.get(db) != version or len(_agg_cache) >= AGG_CACHE_MAX:
+        for k in [k for k in _agg_cache if k[0] == db]:
+            del _agg_cache[k]
+        if len(_agg_cache) >= AGG_CACHE_MAX:
+            _agg_cache.clear()
+        _agg_version[db] = version
+    fkey = (
+        db, version, flt.time_window, tuple(flt.uav_ids) if flt.uav_ids is not None else None,
+        tuple(flt.rounds) if flt.rounds is not None else None, flt.max_round,
+    )  # fmt: skip
+    out: dict[int, ObjectInstanceRead] = {}
+    todo = []
+    for i in ids:
+        got = _agg_cache.get((*fkey, i))
+        if got is None:
+            todo.append(i)
+        else:
+            out[i] = got
+    if todo:
+        obs = _observations(session, todo, flt)
+        for i in todo:
+            if i in obs:
+                out[i] = _agg_cache[(*fkey, i)] = aggregate(i, obs[i])
+    return out
 
 
 def _sim(sims: dict[int, float] | None, iid: int) -> float:
