@@ -18,6 +18,9 @@ os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 # The suite was written without auth: dev mode unless a test enables it (tests/auth does).
 os.environ.setdefault("LAQA_AUTH_ENABLED", "false")
 
+# one session instance of each real-model fixture for every folder (tests/llm, tests/qa)
+pytest_plugins = ["tests.llm.serve"]
+
 PG_ADMIN_URL = os.environ.get(
     "LAQA_TEST_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 )

@@ -12,7 +12,6 @@ import pytest
 from services.memory.retriever import MemoryRetriever
 from services.memory.server import free_port
 from services.qa.agent import answer_question
-from tests.llm.conftest import smollm2_backend, transformers_serve  # noqa: F401 - fixtures
 from tests.llm.fake_openai import Scripted
 from tests.qa.conftest import make_settings, qa_app, serve
 
@@ -48,12 +47,15 @@ def test_openai_backend_over_real_http(
     milvus_server,
     memory,
     sqlite_url,
-    transformers_serve,  # noqa: F811
+    transformers_serve,
 ):
     settings = make_settings(
         tmp_path, milvus_server.uri, memory.prefix, sqlite_url,
         llm_backend="openai", llm_base_url=transformers_serve, llm_model="auto",
-        llm_max_attempts=1, llm_timeout_s=300, qa_timeout_s=900,
+        llm_max_attempts=1, llm_timeout_s=600, qa_timeout_s=900,
+        # the wiring, not the answer: a short reply budget (one 256-token reply took > 300 s
+        # of CPU at load 10; a truncated tool call is an invalid step, which the test accepts)
+        qa_llm_max_tokens=48,
     )  # fmt: skip
     with serve(qa_app(settings)) as url:
         r = httpx.post(
@@ -85,7 +87,7 @@ def test_openai_backend_down_is_503(tmp_path, milvus_server, memory, sqlite_url)
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
-def test_transformers_backend_local(memory, smollm2_backend):  # noqa: F811
+def test_transformers_backend_local(memory, smollm2_backend):
     retriever = MemoryRetriever(memory.store, memory.embedder)
     before = smollm2_backend.stats.snapshot()
     res = answer_question(

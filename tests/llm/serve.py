@@ -1,8 +1,11 @@
-"""LLM test fixtures: the FAKE scripted server and a real ``transformers serve`` on SmolLM2.
+"""Real-model fixtures (a pytest plugin, ``pytest_plugins`` of ``tests/conftest.py``): a real
+``transformers serve`` on SmolLM2 and the in-process SmolLM2 backend, one of each per session.
 
 ``transformers serve`` takes ≈40 s (idle machine) to minutes (loaded one) to load the GGUF, so
 it is spawned as soon as collection shows a test that needs it, loads while the fast tests run,
-and is shared by the whole session.
+and is shared by the whole session. Loaded here rather than in ``tests/llm/conftest.py`` so the
+tests of ``tests/qa`` share the same instances (a fixture imported into a second module is a
+second session fixture: the model was loaded twice).
 """
 
 from __future__ import annotations
