@@ -50,8 +50,12 @@ def percentile(values: list[float], q: float) -> float:
 
 
 # --- the stream ------------------------------------------------------------------------------
-def write_stream(path: Path, scenario: Any, n: int) -> int:
-    """Write ``n`` frames: the scenario's flights repeated, each pass later in time and index."""
+def write_stream(path: Path, scenario: Any, n: int, passes_per_round: int = 0) -> int:
+    """Write ``n`` frames: the scenario's flights repeated, each pass later in time and index.
+
+    ``passes_per_round`` > 0 puts every that many passes in the next round (0: all in round 0),
+    so round-filtered searches have partitions to skip.
+    """
     frames = scenario.frames
     span = max(f.time for f in frames) + 1.0
     per_uav = max(f.index for f in frames) + 1
@@ -64,6 +68,7 @@ def write_stream(path: Path, scenario: Any, n: int) -> int:
                     break
                 rec = {
                     "uav_id": f.uav_id,
+                    "round": r // passes_per_round if passes_per_round > 0 else 0,
                     "index": r * per_uav + f.index,
                     "time": r * span + f.time,
                     "pose": list(f.pose),
@@ -76,20 +81,22 @@ def write_stream(path: Path, scenario: Any, n: int) -> int:
     return written
 
 
-def batches(path: Path, size: int) -> Iterator[tuple[str, list[dict]]]:
-    """``(uav_id, frames)`` batches read line by line; at most one open batch per UAV."""
-    open_: dict[str, list[dict]] = {}
+def batches(path: Path, size: int) -> Iterator[tuple[str, int, list[dict]]]:
+    """``(uav_id, round, frames)`` batches read line by line; one open batch per UAV and round."""
+    open_: dict[tuple[str, int], list[dict]] = {}
     with path.open() as f:
         for line in f:
             rec = json.loads(line)
-            uav = rec.pop("uav_id")
-            buf = open_.setdefault(uav, [])
+            key = (rec.pop("uav_id"), rec.pop("round", 0))
+            for old in [k for k in open_ if k[0] == key[0] and k[1] != key[1]]:
+                yield (*old, open_.pop(old))  # the UAV moved on to the next round
+            buf = open_.setdefault(key, [])
             buf.append(rec)
             if len(buf) >= size:
-                yield uav, open_.pop(uav)
-    for uav, buf in open_.items():
+                yield (*key, open_.pop(key))
+    for key, buf in open_.items():
         if buf:
-            yield uav, buf
+            yield (*key, buf)
 
 
 class Progress:
@@ -141,22 +148,26 @@ def ingest(http: httpx.Client, stream: Path, n: int, args: argparse.Namespace) -
     lat: list[float] = []
     busy = 0
     t0 = time.perf_counter()
-    for uav, frames in batches(stream, args.batch):
+    folded = 0
+    for uav, round_no, frames in batches(stream, args.batch):
         if uav not in registered:
             http.post("/uavs", json={"id": uav}).raise_for_status()
             registered.add(uav)
+        body = {"frames": frames, "round_id": round_no}
         while True:
             t1 = time.perf_counter()
-            r = http.post(f"/uavs/{uav}/frames/batch", json={"frames": frames})
+            r = http.post(f"/uavs/{uav}/frames/batch", json=body)
             if r.status_code != 503:
                 break
             busy += 1  # backpressure: wait as told
             time.sleep(float(r.headers.get("Retry-After", "1")))
         r.raise_for_status()
         lat.append(time.perf_counter() - t1)
-        bad = [f for f in r.json()["frames"] if f["status"] != "stored"]
+        statuses = [f["status"] for f in r.json()["frames"]]
+        bad = [s for s in statuses if s not in ("stored", "folded")]
         if bad:
             raise SystemExit(f"frames not stored: {bad[:3]}")
+        folded += statuses.count("folded")
         progress.advance(len(frames))
     wall = time.perf_counter() - t0
     return {
@@ -166,6 +177,7 @@ def ingest(http: httpx.Client, stream: Path, n: int, args: argparse.Namespace) -
         "batch_p99_ms": round(percentile(lat, 99) * 1000, 1),
         "busy_retries": busy,
         "uavs": len(registered),
+        "folded_in_responses": folded,
     }
 
 
@@ -179,8 +191,14 @@ def raw_embedding(embedder: Embedder, captions: list[str], batch: int) -> float:
 
 
 def raw_search(store: MemoryStore, embedder: Embedder, questions: list[str]) -> dict[str, float]:
-    """Top-5 Milvus search alone, and one embedding + one search (the floor under /ask), ms."""
-    search, both = [], []
+    """Top-5 Milvus search alone, and one embedding + one search (the floor under /ask), ms;
+    and the same search restricted to the last round (per-round partitions: it reads only
+    that partition) and to a 60 s time window (the scalar index on ``time``)."""
+    from services.memory.schemas import MemoryFilter
+
+    rounds = store.rounds("global")
+    last = MemoryFilter(rounds=[rounds[-1]]) if rounds else None
+    search, both, by_round, by_time = [], [], [], []
     for i in range(max(30, len(questions))):
         q = questions[i % len(questions)]
         t0 = time.perf_counter()
@@ -190,10 +208,20 @@ def raw_search(store: MemoryStore, embedder: Embedder, questions: list[str]) -> 
         t2 = time.perf_counter()
         search.append((t2 - t1) * 1000)
         both.append((t2 - t0) * 1000)
+        if last is not None:
+            t3 = time.perf_counter()
+            store.search_text("global", vec, k=5, filters=last)
+            by_round.append((time.perf_counter() - t3) * 1000)
+        t4 = time.perf_counter()
+        store.search_text("global", vec, k=5, filters=MemoryFilter(time_window=(600.0, 660.0)))
+        by_time.append((time.perf_counter() - t4) * 1000)
     return {
         "search_p50_ms": round(percentile(search, 50), 2),
         "embed_search_p50_ms": round(percentile(both, 50), 2),
         "embed_search_p99_ms": round(percentile(both, 99), 2),
+        "search_last_round_p50_ms": round(percentile(by_round, 50), 2),
+        "search_time_window_p50_ms": round(percentile(by_time, 50), 2),
+        "rounds": len(rounds),
     }
 
 
@@ -225,11 +253,19 @@ def counts(settings: Any, store: MemoryStore) -> dict[str, int]:
         with engine.connect() as conn:
             sql = sa.text("SELECT status, COUNT(*) FROM frames GROUP BY status")
             rows = {status: n for status, n in conn.execute(sql)}
+            dangling = conn.scalar(
+                sa.text(
+                    "SELECT COUNT(*) FROM frames f WHERE f.status = 'folded' AND NOT EXISTS "
+                    "(SELECT 1 FROM frames k WHERE k.id = f.keyframe_id AND k.status = 'stored')"
+                )
+            )
     finally:
         engine.dispose()
     return {
         "sql_rows": int(sum(rows.values())),
         "sql_stored": int(rows.get("stored", 0)),
+        "sql_folded": int(rows.get("folded", 0)),
+        "folded_without_keyframe": int(dangling or 0),
         "milvus_vectors": int(store.count("global")),
     }
 
@@ -251,6 +287,23 @@ def _parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default="off",
         help="fuse frames into the object index during the upload (slow, see the docs)",
     )
+    ap.add_argument(
+        "--keyframes",
+        choices=("on", "off"),
+        default="off",
+        help="the keyframe policy (services.ingestion.keyframes) during the upload",
+    )
+    ap.add_argument(
+        "--passes-per-round",
+        type=int,
+        default=5,
+        help="scenario passes per round (rounds = time blocks; 0: everything in round 0)",
+    )
+    ap.add_argument(
+        "--insert-curve",
+        action="store_true",
+        help="only measure Milvus upsert rate against batch size (no stack, no HTTP)",
+    )
     ap.add_argument("--progress-s", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
     return ap.parse_args(argv)
@@ -268,7 +321,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="laqa-city-") as tmp:
         root = Path(tmp)
         stream = root / "stream.jsonl"
-        n = write_stream(stream, scenario, args.frames)
+        n = write_stream(stream, scenario, args.frames, args.passes_per_round)
         del scenario
         os.environ.update(
             {
@@ -276,6 +329,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 "LAQA_LLM_BACKEND": "extractive",
                 "LAQA_MAX_BATCH_FRAMES": str(max(1000, args.batch)),
                 "LAQA_OBJECT_INDEX_ON_INGEST": "true" if args.object_index == "on" else "false",
+                "LAQA_KEYFRAME_POLICY": "true" if args.keyframes == "on" else "false",
             }
         )
         settings = demo_settings(root / "data", auth_enabled=False)
@@ -324,7 +378,18 @@ def _summarise(result: dict[str, Any], args: argparse.Namespace) -> dict[str, An
     }
     k = result["counts"]
     sent = result["frames"]
-    result["nothing_lost"] = k["sql_rows"] == k["sql_stored"] == k["milvus_vectors"] == sent
+    # SQL rows = frames sent = keyframes (one vector each) + observations folded into them
+    result["nothing_lost"] = (
+        k["sql_rows"] == sent
+        and k["sql_stored"] == k["milvus_vectors"]
+        and k["sql_stored"] + k["sql_folded"] == sent
+        and k["folded_without_keyframe"] == 0
+        and (args.keyframes == "on" or k["sql_folded"] == 0)
+    )
+    result["ratios"]["search_last_round_over_all"] = round(
+        raw["search_last_round_p50_ms"] / raw["search_p50_ms"], 2
+    ) if raw["rounds"] else None  # fmt: skip
+    result["keyframes"] = args.keyframes
     result["load_avg"] = os.getloadavg()
     result["cpus"] = os.cpu_count()
     result["object_index"] = args.object_index
@@ -336,10 +401,11 @@ def _print(result: dict[str, Any]) -> None:
     i, a, raw, r = result["ingest"], result["ask"], result["raw"], result["ratios"]
     rows = [
         (
-            "frames sent / SQL rows / Milvus vectors",
+            "frames sent / SQL rows / vectors / folded",
             f"{result['frames']} / {result['counts']['sql_rows']} / "
-            f"{result['counts']['milvus_vectors']}",
+            f"{result['counts']['milvus_vectors']} / {result['counts']['sql_folded']}",
         ),  # fmt: skip
+        ("nothing lost (the invariant)", str(result["nothing_lost"])),
         ("ingest frames/s (HTTP, batches)", f"{i['frames_per_s']} ({i['wall_s']} s)"),
         ("raw embedding, distinct captions/s", str(raw["embed_distinct_per_s"])),
         ("ratio ingest / raw embedding", str(r["ingest_over_raw_embedding"])),
@@ -351,6 +417,11 @@ def _print(result: dict[str, Any]) -> None:
         ),  # fmt: skip
         ("ratio /ask p50 / (embed+search)", str(r["ask_p50_over_embed_search"])),
         (
+            "search p50 ms: last round / 60 s window",
+            f"{raw['search_last_round_p50_ms']} / {raw['search_time_window_p50_ms']} "
+            f"({raw['rounds']} rounds)",
+        ),  # fmt: skip
+        (
             "peak RSS MB (api, milvus, benchmark)",
             ", ".join(f"{v:.0f}" for v in result["peak_rss_mb"].values()),
         ),  # fmt: skip
@@ -361,12 +432,73 @@ def _print(result: dict[str, Any]) -> None:
         print(f"{k:<{width}}  {v}")
 
 
+def insert_curve(
+    sizes: tuple[int, ...] = (64, 128, 256, 512, 1024, 2048), rows: int = 8192, dim: int = 384
+) -> dict[str, Any]:
+    """Milvus upsert rows/s against batch size: ``rows`` random unit vectors into a fresh
+    collection of the memory's schema on a private Milvus Lite server, one upsert per batch,
+    one flush at the end (as the ingestion pipeline writes). Sizes the pipeline's chunks."""
+    from services.memory.schemas import MemoryRecord
+    from services.memory.server import MilvusLiteServer, free_port
+
+    rng = np.random.default_rng(0)
+    out: dict[str, Any] = {"rows": rows, "dim": dim, "curve": []}
+    with tempfile.TemporaryDirectory(prefix="laqa-curve-") as tmp:
+        server = MilvusLiteServer(data_dir=Path(tmp), port=free_port()).start(timeout_s=120)
+        try:
+            client = connect(uri=server.uri, timeout_s=300.0)
+            for size in sizes:
+                store = MemoryStore(client, dim=dim, prefix=f"curve{size}", timeout_s=300.0)
+                store.ensure_collections()
+                vecs = rng.standard_normal((rows, dim)).astype(np.float32)
+                recs = [
+                    MemoryRecord.from_pose(
+                        id=i + 1, uav_id=f"uav-{i % 10}", round=i * 4 // rows, frame_index=i,
+                        time=float(i), pose=[float(i % 97), 0.0, 30.0, 0.0, 0.0, 0.0],
+                        caption=f"caption {i % 500}", embedding=vecs[i],
+                    )
+                    for i in range(rows)
+                ]  # fmt: skip
+                t0 = time.perf_counter()
+                for start in range(0, rows, size):
+                    store.upsert("global", recs[start : start + size], flush=False)
+                store.flush("global")
+                wall = time.perf_counter() - t0
+                point = {
+                    "batch": size,
+                    "rows_per_s": round(rows / wall, 1),
+                    "wall_s": round(wall, 2),
+                }
+                out["curve"].append(point)
+                print(f"batch {size:>5}: {point['rows_per_s']:>8} rows/s", file=sys.stderr)
+                store.drop_collections()
+            client.close()
+        finally:
+            server.stop()
+    best = max(out["curve"], key=lambda p: p["rows_per_s"])
+    # the smallest batch within 10 % of the best: bounded memory, same throughput
+    out["chosen"] = min(
+        p["batch"] for p in out["curve"] if p["rows_per_s"] >= 0.9 * best["rows_per_s"]
+    )
+    out["load_avg"] = os.getloadavg()
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parse_args(argv)
+    if args.insert_curve:
+        curve = insert_curve()
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = args.out / "city_scale_insert_curve.json"
+        path.write_text(json.dumps(curve, indent=2) + "\n")
+        print(json.dumps(curve))
+        print(f"wrote {path}")
+        return 0
     result = run(args)
     _print(result)
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"city_scale_{args.frames}.json"
+    suffix = "_keyframes" if args.keyframes == "on" else ""
+    path = args.out / f"city_scale_{args.frames}{suffix}.json"
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {path}")
     return 0 if result["nothing_lost"] and result["ask"]["errors"] == 0 else 1

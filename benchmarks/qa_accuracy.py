@@ -131,10 +131,39 @@ def sparse_questions(scenario, stride: int) -> tuple[list, int]:
     return out, len(scenario.questions) - len(out)
 
 
-def load_memory(store: MemoryStore, embedder: Embedder, scenario, stride: int = 1) -> int:
+def fold_keyframes(frames: list, vecs: np.ndarray, policy) -> dict[int, float]:
+    """The keyframe policy of ingestion (``services.ingestion.keyframes``) over ``frames``:
+    ``{keyframe position: time_end}``; every other frame is folded into the keyframe before it
+    (per UAV, in time order)."""
+    from services.ingestion.keyframes import unit
+
+    units = unit(vecs)
+    kept: dict[int, float] = {}
+    by_uav: dict[str, list[int]] = {}
+    for i, f in enumerate(frames):
+        by_uav.setdefault(f.uav_id, []).append(i)
+    for idx in by_uav.values():
+        idx.sort(key=lambda i: (frames[i].time, frames[i].index))
+        key = None
+        for i in idx:
+            f = frames[i]
+            if key is not None and policy.folds(
+                frames[key].pose, frames[key].time, units[key], f.pose, f.time, units[i]
+            ):
+                kept[key] = max(kept[key], f.time)
+            else:
+                key = i
+                kept[i] = f.time
+    return kept
+
+
+def load_memory(
+    store: MemoryStore, embedder: Embedder, scenario, stride: int = 1, policy=None
+) -> int:
     m0 = set(scenario.manifest.initial_memory_uavs)
     frames = [f for f in scenario.frames if f.caption and f.index % stride == 0]
     vecs = embed_unique(embedder, [f.caption for f in frames])
+    kept = None if policy is None else fold_keyframes(frames, vecs, policy)
     records = [
         MemoryRecord.from_pose(
             id=i + 1,
@@ -146,8 +175,10 @@ def load_memory(store: MemoryStore, embedder: Embedder, scenario, stride: int = 
             caption=f.caption,
             embedding=vecs[i],
             detections=frame_detections(scenario, f),
+            time_end=None if kept is None else kept[i],
         )
         for i, f in enumerate(frames)
+        if kept is None or i in kept
     ]
     return store.upsert("global", records)
 
@@ -180,6 +211,11 @@ def main() -> None:
     ap.add_argument(
         "--frame-stride", type=int, default=1, help="store every N-th frame (a sparse world)"
     )
+    ap.add_argument(
+        "--keyframes",
+        action="store_true",
+        help="store only keyframes (the ingestion policy at its default thresholds)",
+    )
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args()
     if args.frame_stride < 1:
@@ -203,7 +239,13 @@ def main() -> None:
             )
             store = MemoryStore(client, dim=embedder.dim, prefix="qaacc" + uuid.uuid4().hex[:8])
             store.ensure_collections()
-            n = load_memory(store, embedder, scenario, args.frame_stride)
+            policy = None
+            if args.keyframes:
+                from services.config import Settings
+                from services.ingestion.service import keyframe_policy
+
+                policy = keyframe_policy(Settings())
+            n = load_memory(store, embedder, scenario, args.frame_stride, policy)
             load_s = time.perf_counter() - t0
             qs, dropped = sparse_questions(scenario, args.frame_stride)
             m0 = MemoryRetriever(store, embedder, base_filter=MemoryFilter(max_round=0))
@@ -240,15 +282,17 @@ def main() -> None:
         "top_k": args.top_k,
         "max_rounds": args.max_rounds,
         "frame_stride": args.frame_stride,
+        "keyframes": args.keyframes,
         "summary": summary,
         "per_seed": per_seed,
         "load_avg_1m": os.getloadavg()[0],
     }
-    (args.out / "qa_accuracy.json").write_text(json.dumps(out, indent=1))
+    stem = "qa_accuracy_keyframes" if args.keyframes else "qa_accuracy"
+    (args.out / f"{stem}.json").write_text(json.dumps(out, indent=1))
 
     _print_table(args, summary)
     print(json.dumps(out["summary"], indent=1))
-    _plot(summary, args.out / "qa_accuracy.png", args)
+    _plot(summary, args.out / f"{stem}.png", args)
 
 
 def _summarise(

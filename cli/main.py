@@ -52,6 +52,7 @@ COMMAND_MODULES = (
     "keys",
     "doctor",
     "objects",
+    "memory",
 )
 
 for _name in COMMAND_MODULES:

@@ -157,6 +157,22 @@ class Settings(BaseSettings):
         description="Fuse stored frames into the object index during the upload; False leaves "
         "them for `laqa objects update` (the fusion dominates city-scale ingestion).",
     )
+    keyframe_policy: bool = Field(
+        default=False,
+        description="Fold a frame whose pose and caption barely change from its UAV's last "
+        "kept one into it (SQL row kept as an observation, no new vector; "
+        "services.ingestion.keyframes). Global-memory uploads only; pilots are always kept.",
+    )
+    keyframe_max_move_m: float = Field(default=2.0, ge=0, description="Keyframe: max distance.")
+    keyframe_max_turn_deg: float = Field(
+        default=10.0, ge=0, le=180, description="Keyframe: max roll / pitch / yaw change."
+    )
+    keyframe_min_similarity: float = Field(
+        default=0.97, ge=-1, le=1, description="Keyframe: min caption-embedding cosine similarity."
+    )
+    keyframe_max_span_s: float = Field(
+        default=10.0, ge=0, description="Keyframe: longest interval one keyframe stands for."
+    )
     max_question_chars: int = Field(default=1000, ge=1)
     max_uavs: int = Field(default=1000, ge=1, description="Largest K accepted by /allocate.")
     exact_max_uavs: int = Field(default=24, ge=1, le=64)

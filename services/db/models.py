@@ -72,6 +72,12 @@ class Frame(Base):
     # Detections with ground positions (boxes already projected at upload): kept here so that
     # every rewrite of the frame's vector (retry, new membership, repair) carries them.
     detections: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
+    # Keyframe policy (services.ingestion.keyframes): a ``folded`` frame names the keyframe it
+    # is an observation of; a keyframe's ``time_end`` is the last observation's time.
+    keyframe_id: Mapped[int | None] = mapped_column(
+        ForeignKey("frames.id", ondelete="SET NULL"), nullable=True, index=True
+    )
+    time_end: Mapped[float | None] = mapped_column(Float, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=func.now())
     updated_at: Mapped[datetime] = mapped_column(
         DateTime(timezone=True), server_default=func.now(), onupdate=func.now()

@@ -16,6 +16,7 @@ import threading
 import unicodedata
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
+from datetime import datetime
 from typing import Any, Protocol
 
 import numpy as np
@@ -106,6 +107,38 @@ class SqlEmbeddingCache:
             return int(
                 conn.scalar(select(func.count()).select_from(t).where(t.c.model == self.model)) or 0
             )
+
+
+def prune(
+    engine: Engine,
+    *,
+    older_than: datetime | None = None,
+    keep_newest: int | None = None,
+    model: str | None = None,
+) -> int:
+    """Delete cache rows written before ``older_than`` and/or all but the ``keep_newest`` newest
+    (per model when ``model`` is None); returns how many went.
+
+    Safe at any time: a pruned caption is embedded again on its next use (a miss, not an error).
+    """
+    t = EmbeddingCacheEntry.__table__
+    removed = 0
+    with engine.begin() as conn:
+        models = [model] if model is not None else list(conn.scalars(select(t.c.model).distinct()))
+        for m in models:
+            if older_than is not None:
+                res = conn.execute(t.delete().where(t.c.model == m, t.c.created_at < older_than))
+                removed += int(res.rowcount or 0)
+            if keep_newest is not None:
+                keep = (
+                    select(t.c.text_sha256)
+                    .where(t.c.model == m)
+                    .order_by(t.c.created_at.desc(), t.c.text_sha256)
+                    .limit(max(0, keep_newest))
+                )
+                res = conn.execute(t.delete().where(t.c.model == m, t.c.text_sha256.not_in(keep)))
+                removed += int(res.rowcount or 0)
+    return removed
 
 
 def _blob(vec: np.ndarray) -> bytes:

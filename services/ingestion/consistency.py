@@ -60,13 +60,18 @@ class CollectionCheck:
     duplicates: list[int] = field(default_factory=list)
     stale: list[int] = field(default_factory=list)
     unfinished: list[int] = field(default_factory=list)
+    folded: int = 0  # observations folded into a keyframe: members without a vector of their own
 
     @property
     def problems(self) -> int:
         return len(self.missing) + len(self.orphans) + len(self.duplicates) + len(self.stale)
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"expected": self.expected, "vectors": self.vectors}
+        out: dict[str, Any] = {
+            "expected": self.expected,
+            "vectors": self.vectors,
+            "folded": self.folded,
+        }
         for name in ("missing", "orphans", "duplicates", "stale", "unfinished"):
             ids = getattr(self, name)
             out[name] = {"count": len(ids), "sample": ids[:SAMPLE]}
@@ -183,6 +188,9 @@ def check(
                     continue
                 member = True
                 cc = report.collections[coll]
+                if row.status == "folded" and coll == "global":
+                    cc.folded += 1  # its keyframe's vector stands for it
+                    continue
                 cc.expected += 1
                 vec = vectors[coll].pop(fid, None)
                 if row.status != "stored":

@@ -33,6 +33,7 @@ from services.config import Settings
 from services.db.models import Frame, Memory, Pilot, Uav
 from services.errors import AppError, Conflict, InvalidInput, NotFound, PayloadTooLarge
 from services.ingestion.images import check_image
+from services.ingestion.keyframes import KeyframePolicy, Precomputed, unit
 from services.ingestion.pipeline import budget_for, write_vectors
 from services.ingestion.schemas import FrameMeta, UavCreate
 from services.memory.schemas import MAX_CAPTION_BYTES, MemoryFilter, MemoryHit, MemoryRecord
@@ -43,6 +44,7 @@ log = logging.getLogger(__name__)
 Target = Literal["global", "candidate"]
 MAX_ATTEMPTS = 10
 RETRY_CHUNK = 500
+DONE = ("stored", "folded")  # a folded frame is stored as an observation of its keyframe
 
 
 class Encoder(Protocol):
@@ -68,6 +70,7 @@ class IngestContext:
     blobs: BlobStore
     settings: Settings
     captioner: Any = None  # services.captioning Captioner; None: captions must be provided
+    keyframes: bool | None = None  # keyframe policy for this context; None: the settings'
 
 
 @dataclass
@@ -331,7 +334,7 @@ def _ingest_frames(
     to_write = _add_membership(session, [o.frame for o in outcomes], target, round_id)
     # Frames already known but left pending / failed by an earlier failure: finish them too.
     for o in outcomes:
-        if not o.created and o.frame.status != "stored" and o.frame not in to_write:
+        if not o.created and o.frame.status not in DONE and o.frame not in to_write:
             to_write.append(o.frame)
     session.commit()  # durable intent before touching Milvus
     if to_write:
@@ -451,6 +454,22 @@ def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> 
     global_round, pilot_round = memberships(session, ids)
     errors = _caption_missing(ctx, frames)
     ready = [f for f in frames if f.id not in errors]
+    folded: set[int] = set()
+    regrown: list[Frame] = []  # earlier keyframes whose interval this call extends
+    embedder: Any = ctx.embedder
+    if ready and _keyframes_on(ctx):
+        try:
+            ready, folded, regrown, embedder = _fold_observations(
+                session, ctx, ready, global_round, pilot_round
+            )
+        except Exception as exc:  # noqa: BLE001 - the embedder failed: retried later
+            msg = f"embedding: {type(exc).__name__}: {exc}"
+            errors |= {f.id: msg for f in ready}
+            ready = []
+        if regrown:
+            g, p = memberships(session, [f.id for f in regrown])
+            global_round |= g
+            pilot_round |= p
     if ready:
 
         def records_for(part: Sequence[Frame], vecs: np.ndarray) -> dict[str, list[MemoryRecord]]:
@@ -464,7 +483,7 @@ def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> 
         s = ctx.settings
         errors |= write_vectors(
             ctx.store,
-            ctx.embedder,
+            embedder,
             ready,
             records_for=records_for,
             chunk=s.ingest_chunk_frames,
@@ -477,9 +496,12 @@ def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> 
             f.error = errors[f.id][:2000]
             report.failed += 1
         else:
-            f.status = "stored"
+            f.status = "folded" if f.id in folded else "stored"
             f.error = None
             report.stored += 1
+    for f in regrown:  # its vector still has the old interval: rewrite it on retry
+        if f.id in errors:
+            f.status, f.error = "failed", errors[f.id][:2000]
     report.errors = sorted(set(errors.values()))[:5]
     session.commit()
     if ctx.settings.object_index_on_ingest:
@@ -504,7 +526,88 @@ def _record(frame: Frame, round_no: int, vec: np.ndarray) -> MemoryRecord:
         caption=frame.caption or "",
         embedding=vec,
         detections=frame.detections or (),
+        time_end=frame.time_end,
     )
+
+
+def _keyframes_on(ctx: IngestContext) -> bool:
+    return ctx.settings.keyframe_policy if ctx.keyframes is None else ctx.keyframes
+
+
+def keyframe_policy(settings: Settings) -> KeyframePolicy:
+    return KeyframePolicy(
+        max_move_m=settings.keyframe_max_move_m,
+        max_turn_rad=np.radians(settings.keyframe_max_turn_deg),
+        min_similarity=settings.keyframe_min_similarity,
+        max_span_s=settings.keyframe_max_span_s,
+    )
+
+
+def _fold_observations(
+    session: Session,
+    ctx: IngestContext,
+    ready: list[Frame],
+    global_round: dict[int, int],
+    pilot_round: dict[int, int],
+) -> tuple[list[Frame], set[int], list[Frame], Encoder]:
+    """Apply the keyframe policy to the global-memory frames of ``ready``.
+
+    Each UAV's frames (per round, in time order) are compared with its current keyframe: the
+    latest stored one of the round, then each frame kept here. Returns the frames still to
+    write (keyframes, with any earlier keyframe whose interval grew appended), the folded
+    frame ids, those earlier keyframes, and an encoder holding every caption's vector (each
+    caption embedded once; the cache serves repeats).
+    """
+    policy = keyframe_policy(ctx.settings)
+    texts = sorted({f.caption or "" for f in ready})
+    by_caption = dict(zip(texts, unit(ctx.embedder.encode(texts)), strict=True))
+    groups: dict[tuple[str, int], list[Frame]] = {}
+    for f in ready:
+        f.keyframe_id = None
+        if f.id in global_round and f.id not in pilot_round:  # pilots are exam items: kept
+            groups.setdefault((f.uav_id, global_round[f.id]), []).append(f)
+    folded: set[int] = set()
+    regrown: dict[int, Frame] = {}
+    for (uav_id, round_no), group in groups.items():
+        group.sort(key=lambda f: (f.time, f.index))
+        key = _current_keyframe(session, uav_id=uav_id, round_no=round_no, until=group[0].time)
+        key_vec = None
+        if key is not None:
+            caption = key.caption or ""
+            if caption not in by_caption:
+                by_caption[caption] = unit(ctx.embedder.encode([caption]))[0]
+            key_vec = by_caption[caption]
+        for f in group:
+            vec = by_caption[f.caption or ""]
+            if key is not None and policy.folds(key.pose, key.time, key_vec, f.pose, f.time, vec):
+                f.keyframe_id = key.id
+                key.time_end = max(key.time_end or key.time, f.time)
+                folded.add(f.id)
+                if key.status == "stored":
+                    regrown[key.id] = key
+            else:
+                key, key_vec = f, vec
+                f.time_end = None
+    write = [f for f in ready if f.id not in folded] + list(regrown.values())
+    return write, folded, list(regrown.values()), Precomputed(by_caption, ctx.embedder.dim)
+
+
+def _current_keyframe(
+    session: Session, *, uav_id: str, round_no: int, until: float
+) -> Frame | None:
+    """The UAV's latest stored keyframe of ``round_no`` taken at or before ``until``."""
+    return session.scalars(
+        select(Frame)
+        .join(Memory, Memory.frame_id == Frame.id)
+        .where(
+            Frame.uav_id == uav_id,
+            Memory.round_id == round_no,
+            Frame.status == "stored",
+            Frame.time <= until,
+        )
+        .order_by(Frame.time.desc(), Frame.id.desc())
+        .limit(1)
+    ).first()
 
 
 def retry_pending(

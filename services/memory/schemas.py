@@ -50,6 +50,8 @@ class MemoryRecord:
     embedding: Sequence[float] | np.ndarray = field(repr=False, default=())
     # ground-projected detector output: [{"label", "position": [x, y, z], "score"?}]
     detections: Sequence[dict[str, Any]] = ()
+    # end of the interval a keyframe stands for (its folded observations); None: ``time``
+    time_end: float | None = None
 
     @property
     def pose(self) -> list[float]:
@@ -72,6 +74,7 @@ class MemoryRecord:
         caption: str,
         embedding: Sequence[float] | np.ndarray,
         detections: Sequence[dict[str, Any]] = (),
+        time_end: float | None = None,
     ) -> MemoryRecord:
         """Build a record from a 6-D pose ``[x, y, z, roll, pitch, yaw]`` as frames carry it."""
         if len(pose) != 6:
@@ -94,6 +97,7 @@ class MemoryRecord:
             caption=caption,
             embedding=embedding,
             detections=detections,
+            time_end=time_end,
         )
 
 
@@ -120,6 +124,7 @@ class MemoryHit:
     score: float
     source: HitSource
     detections: Sequence[dict[str, Any]] = ()
+    time_end: float | None = None  # a keyframe's interval end (None: a single instant)
 
     @property
     def pose(self) -> list[float]:
@@ -237,8 +242,12 @@ class MemoryFilter:
             max_round = other.max_round if max_round is None else min(max_round, other.max_round)
         return MemoryFilter(uav_ids=uav_ids, time_window=window, max_round=max_round, rounds=rounds)
 
-    def to_expr(self) -> str:
-        """The Milvus boolean expression for this filter (``""`` when unrestricted)."""
+    def to_expr(self, *, intervals: bool = False) -> str:
+        """The Milvus boolean expression for this filter (``""`` when unrestricted).
+
+        ``intervals``: rows carry ``[time, time_end]`` (keyframes standing for the frames
+        folded into them), so a time window keeps the rows whose interval overlaps it.
+        """
         parts: list[str] = []
         if self.uav_ids is not None:
             if not self.uav_ids:
@@ -246,7 +255,10 @@ class MemoryFilter:
             parts.append(f"uav_id in [{', '.join(quote(u) for u in self.uav_ids)}]")
         if self.time_window is not None:
             t0, t1 = self.time_window
-            parts.append(f"time >= {t0!r} and time <= {t1!r}")
+            if intervals:
+                parts.append(f"time <= {t1!r} and time_end >= {t0!r}")
+            else:
+                parts.append(f"time >= {t0!r} and time <= {t1!r}")
         if self.max_round is not None:
             parts.append(f"round <= {self.max_round}")
         if self.rounds is not None:

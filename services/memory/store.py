@@ -12,12 +12,13 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 from pymilvus import DataType, MilvusClient, MilvusException
 
-from services.errors import BackendUnavailable, Conflict, InvalidInput
+from services.errors import AppError, BackendUnavailable, Conflict, InvalidInput
 from services.memory.retrying import ConnectionLost, milvus_retrying, translate_error
 from services.memory.schemas import (
     MAX_CAPTION_BYTES,
@@ -39,6 +40,33 @@ MAX_K = 16384  # Milvus' limit on topk and on offset + limit of a query
 UPSERT_BATCH = 1000
 _NOT_LOADED_CODE = 101
 ALL = "id >= -9223372036854775807"  # Milvus wants a filter or a limit on a query
+#: Scalar fields with an INVERTED index in collections made since issue #23 (the only scalar
+#: index type Milvus Lite 3.2 implements; standalone Milvus builds the same).
+INDEXED_SCALARS = ("uav_id", "round", "time", "time_end")
+PARTITION_PREFIX = "r"  # one partition per round: "r0", "r1", ...
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What a collection holds beyond the oldest schema (Milvus Lite cannot add fields).
+
+    ``detections``: the JSON field of detector output. ``rounds``: the issue #23 layout, one
+    partition per round (a round-filtered search reads only its partitions), scalar indexes on
+    :data:`INDEXED_SCALARS`, and a ``time_end`` field (keyframe intervals).
+    """
+
+    detections: bool
+    rounds: bool
+
+
+def partition_name(round_no: int) -> str:
+    return f"{PARTITION_PREFIX}{int(round_no)}"
+
+
+def partition_round(name: str) -> int | None:
+    """The round of a per-round partition name (None for ``_default`` and foreign names)."""
+    rest = name[len(PARTITION_PREFIX) :]
+    return int(rest) if name.startswith(PARTITION_PREFIX) and rest.isdigit() else None
 
 
 class MemoryStore:
@@ -69,7 +97,8 @@ class MemoryStore:
         self.prefix = prefix
         self.retry_s = retry_s
         self.timeout_s = timeout_s
-        self._with_detections: dict[str, bool] = {}  # collection name -> has the JSON field
+        self._layouts: dict[str, Layout] = {}  # collection name -> its fields / partitions
+        self._partitions: dict[str, set[str]] = {}  # partitions known to exist, per name
 
     # --- names and schema ------------------------------------------------------------------
     def name(self, collection: Collection) -> str:
@@ -87,6 +116,7 @@ class MemoryStore:
         schema.add_field("round", DataType.INT64)
         schema.add_field("frame_index", DataType.INT64)
         schema.add_field("time", DataType.DOUBLE)
+        schema.add_field("time_end", DataType.DOUBLE)  # = time unless frames were folded in
         for name in ("x", "y", "z", "roll", "pitch", "yaw"):
             schema.add_field(name, DataType.DOUBLE)
         schema.add_field("caption", DataType.VARCHAR, max_length=MAX_CAPTION_BYTES)
@@ -103,6 +133,8 @@ class MemoryStore:
         # COSINE does (measured: 2-3x per search over 100k rows). COSINE collections keep it.
         params.add_index("embedding", index_type="FLAT", metric_type="IP")
         params.add_index("position", index_type="FLAT", metric_type="L2")
+        for name in INDEXED_SCALARS:  # filters on them read the index, not every row
+            params.add_index(name, index_type="INVERTED")
         return params
 
     def ensure_collections(self) -> None:
@@ -121,28 +153,44 @@ class MemoryStore:
                 self._check_dim(name)
             self._call(self.client.load_collection, name)
 
-    def _has_detections(self, name: str) -> bool:
-        """Whether ``name`` has the ``detections`` field (collections made before it do not).
+    def layout(self, collection: Collection) -> Layout:
+        """The collection's :class:`Layout` (read once from Milvus, then cached)."""
+        return self._layout(self.name(collection))
 
-        Milvus Lite cannot add a field to an existing collection, so an old memory keeps
-        working without detections (answers fall back to observer poses) instead of failing.
-        """
-        known = self._with_detections.get(name)
+    def _layout(self, name: str) -> Layout:
+        """Milvus Lite cannot add a field to an existing collection, so an old memory keeps
+        working without detections (answers fall back to observer poses) or per-round
+        partitions (searches read every row) instead of failing."""
+        known = self._layouts.get(name)
         if known is None:
             desc = self._call(self.client.describe_collection, name)
-            known = any(f.get("name") == "detections" for f in desc.get("fields", []))
-            self._with_detections[name] = known
+            names = {f.get("name") for f in desc.get("fields", [])}
+            known = Layout(detections="detections" in names, rounds="time_end" in names)
+            self._layouts[name] = known
         return known
+
+    def _has_detections(self, name: str) -> bool:
+        return self._layout(name).detections
 
     def _output_fields(self, name: str, *, with_id: bool = True) -> list[str]:
         fields = [f for f in SCALAR_FIELDS if with_id or f != "id"]
-        return [*fields, "detections"] if self._has_detections(name) else fields
+        layout = self._layout(name)
+        if layout.detections:
+            fields.append("detections")
+        if layout.rounds:
+            fields.append("time_end")
+        return fields
+
+    def _expr(self, name: str, filters: MemoryFilter | None) -> str:
+        """``filters`` as an expression for this collection (intervals where it has them)."""
+        if filters is None:
+            return ""
+        return filters.to_expr(intervals=self._layout(name).rounds)
 
     def _check_dim(self, name: str) -> None:
+        self._layouts.pop(name, None)
+        self._layout(name)
         desc = self._call(self.client.describe_collection, name)
-        self._with_detections[name] = any(
-            f.get("name") == "detections" for f in desc.get("fields", [])
-        )
         for f in desc.get("fields", []):
             if f.get("name") == "embedding":
                 dim = int(f.get("params", {}).get("dim", 0))
@@ -159,7 +207,8 @@ class MemoryStore:
             name = self.name(collection)
             if self._call(self.client.has_collection, name):
                 self._call(self.client.drop_collection, name)
-            self._with_detections.pop(name, None)
+            self._layouts.pop(name, None)
+            self._partitions.pop(name, None)
 
     # --- writes ----------------------------------------------------------------------------
     def upsert(
@@ -173,21 +222,133 @@ class MemoryStore:
         """
         name = self.name(collection)
         rows: dict[int, dict[str, Any]] = {}
-        with_dets = self._has_detections(name)
+        layout = self._layout(name)
         for i, rec in enumerate(records):
             row = self._row(rec, i)
-            if with_dets:
+            if layout.detections:
                 row["detections"] = _detections(rec.detections, f"records[{i}].detections")
+            if layout.rounds:
+                end = row["time"] if rec.time_end is None else rec.time_end
+                row["time_end"] = finite_value(end, f"records[{i}].time_end")
+                if row["time_end"] < row["time"]:
+                    raise InvalidInput(
+                        f"records[{i}].time_end is before its time", details={"field": "time_end"}
+                    )
             rows[row["id"]] = row
         batch = list(rows.values())
-        for start in range(0, len(batch), UPSERT_BATCH):
-            self._call(self.client.upsert, name, batch[start : start + UPSERT_BATCH])
+        if layout.rounds:
+            self._write_by_round(name, batch)
+        else:
+            for start in range(0, len(batch), UPSERT_BATCH):
+                self._call(self.client.upsert, name, batch[start : start + UPSERT_BATCH])
         if batch and flush:
             # Seal what was written: Milvus searches a growing segment by brute force
             # (measured: 540 ms for a top-5 over 10k rows) but a sealed one through its index
             # (41 ms); a flush costs ≈ 40 ms per batch.
             self._call(self.client.flush, name)
         return len(batch)
+
+    def _write_by_round(self, name: str, batch: list[dict[str, Any]]) -> None:
+        """Upsert rows into their round's partition; a row whose round changed leaves the old one.
+
+        An upsert only overwrites within the partition it names, so a frame that moves round
+        (a candidate re-sent in a later pilot round) is deleted first, else a search of the
+        old round's partition alone would still see it there. Costs one primary-key lookup
+        per batch.
+        """
+        by_round: dict[int, list[dict[str, Any]]] = {}
+        for row in batch:
+            by_round.setdefault(row["round"], []).append(row)
+        for start in range(0, len(batch), UPSERT_BATCH):
+            ids = [r["id"] for r in batch[start : start + UPSERT_BATCH]]
+            new_round = {r["id"]: r["round"] for r in batch[start : start + UPSERT_BATCH]}
+            old = self._call(self.client.get, name, ids=ids, output_fields=["round"])
+            moved = [int(r["id"]) for r in old if int(r["round"]) != new_round[int(r["id"])]]
+            if moved:
+                self._call(self.client.delete, name, ids=moved)
+                # Sealed at once: Milvus Lite forgets an unsealed delete when the same key is
+                # inserted again, and the old partition would show the row again.
+                self._call(self.client.flush, name)
+        for round_no, rows in sorted(by_round.items()):
+            part = self._ensure_partition(name, round_no)
+            for start in range(0, len(rows), UPSERT_BATCH):
+                self._call(
+                    self.client.upsert,
+                    name,
+                    rows[start : start + UPSERT_BATCH],
+                    partition_name=part,
+                )
+
+    def _ensure_partition(self, name: str, round_no: int) -> str:
+        part = partition_name(round_no)
+        known = self._partitions.setdefault(name, set())
+        if part not in known:
+            if not self._call(self.client.has_partition, name, part):
+                try:
+                    self._call(self.client.create_partition, name, part)
+                except AppError:  # created by another process in between?
+                    if not self._call(self.client.has_partition, name, part):
+                        raise
+            known.add(part)
+        return part
+
+    def rounds(self, collection: Collection) -> list[int]:
+        """The rounds that have a partition in ``collection`` (empty for an old layout)."""
+        name = self.name(collection)
+        if not self._layout(name).rounds:
+            return []
+        parts = self._call(self.client.list_partitions, name)
+        return sorted(r for p in parts if (r := partition_round(p)) is not None)
+
+    def drop_rounds(self, collection: Collection, rounds: Sequence[int]) -> int:
+        """Remove every row of ``rounds``: their partitions are dropped (no per-row tombstones,
+        which every later search would pay for); an old layout deletes by filter. Returns how
+        many rounds were removed."""
+        name = self.name(collection)
+        rounds = sorted({round_number(r, "rounds") for r in rounds})
+        if not rounds:
+            return 0
+        if not self._layout(name).rounds:
+            self._call(self.client.delete, name, filter=MemoryFilter(rounds=rounds).to_expr())
+            return len(rounds)
+        have = set(self.rounds(collection))
+        done = 0
+        for r in rounds:
+            if r not in have:
+                continue
+            part = partition_name(r)
+            try:  # standalone Milvus drops only a released partition; Lite cannot release one
+                self.client.release_partitions(name, [part], timeout=self.timeout_s)
+            except Exception as exc:  # noqa: BLE001 - the drop below reports a real failure
+                log.debug("releasing %s/%s: %s", name, part, exc)
+            self._call(self.client.drop_partition, name, part)
+            self._partitions.get(name, set()).discard(part)
+            done += 1
+        self._call(self.client.load_collection, name)
+        return done
+
+    def _partitions_for(self, name: str, filters: MemoryFilter | None) -> list[str] | None:
+        """The partitions a filtered read must touch (None: all of them; []: none can match).
+
+        Asked of Milvus on each round-filtered read: another process may have made a round's
+        partition since, and a cached list would silently miss its rows.
+        """
+        if filters is None or not self._layout(name).rounds:
+            return None
+        if filters.rounds is None and filters.max_round is None:
+            return None
+        parts = self._call(self.client.list_partitions, name)
+        keep = []
+        for p in parts:
+            r = partition_round(p)
+            if r is None:
+                continue
+            if filters.rounds is not None and r not in filters.rounds:
+                continue
+            if filters.max_round is not None and r > filters.max_round:
+                continue
+            keep.append(p)
+        return keep
 
     def flush(self, collection: Collection) -> None:
         """Seal the rows written with ``upsert(..., flush=False)``."""
@@ -250,12 +411,13 @@ class MemoryStore:
 
     def delete_where(self, collection: Collection, filters: MemoryFilter) -> None:
         """Delete every row matching ``filters`` (refuses an unrestricted filter)."""
-        expr = filters.to_expr()
+        name = self.name(collection)
+        expr = self._expr(name, filters)
         if not expr:
             raise InvalidInput(
                 "delete_where needs a non-empty filter", details={"field": "filters"}
             )
-        self._call(self.client.delete, self.name(collection), filter=expr)
+        self._call(self.client.delete, name, filter=expr)
 
     # --- reads -----------------------------------------------------------------------------
     def get(self, collection: Collection, ids: Sequence[int]) -> list[MemoryRecord]:
@@ -314,9 +476,16 @@ class MemoryStore:
         return out
 
     def count(self, collection: Collection, filters: MemoryFilter | None = None) -> int:
-        expr = filters.to_expr() if filters else ""
+        name = self.name(collection)
+        parts = self._partitions_for(name, filters)
+        if parts == []:
+            return 0
         rows = self._call(
-            self.client.query, self.name(collection), filter=expr, output_fields=["count(*)"]
+            self.client.query,
+            name,
+            filter=self._expr(name, filters),
+            output_fields=["count(*)"],
+            partition_names=parts,
         )
         return int(rows[0]["count(*)"]) if rows else 0
 
@@ -340,17 +509,21 @@ class MemoryStore:
             raise InvalidInput(
                 f"offset + limit must be at most {MAX_K}", details={"field": "offset"}
             )
-        expr = filters.to_expr() if filters else ""
-        fields = self._output_fields(self.name(collection))
+        name = self.name(collection)
+        parts = self._partitions_for(name, filters)
+        if parts == []:
+            return []
+        fields = self._output_fields(name)
         if with_embeddings:
             fields.append("embedding")
         rows = self._call(
             self.client.query,
-            self.name(collection),
-            filter=expr or ALL,
+            name,
+            filter=self._expr(name, filters) or ALL,
             output_fields=fields,
             limit=limit,
             offset=offset,
+            partition_names=parts,
         )
         return sorted((_record(r) for r in rows), key=lambda r: r.id)
 
@@ -439,14 +612,18 @@ class MemoryStore:
 
         When more than ``k`` frames fall in the window, the ``k`` nearest its centre are kept
         (a question about "around 10:30" wants the frames closest to 10:30).
-        Score is ``1 / (1 + |time - centre|)``.
+        Score is ``1 / (1 + |time - centre|)``. A keyframe's distance is that of the nearest
+        instant of its interval (0 when the centre falls inside it).
         """
         k = _check_k(k, "k")
         window = MemoryFilter(time_window=(t0, t1))
         f = window.merge(filters)
         centre = 0.5 * (window.time_window[0] + window.time_window[1])  # type: ignore[index]
-        expr = f.to_expr()
         name = self.name(collection)
+        expr = self._expr(name, f)
+        parts = self._partitions_for(name, f)
+        if parts == []:
+            return []
         # One query serves the usual short window; only a window holding more rows than one
         # query may return is scanned (each Milvus Lite scalar call costs a full pass).
         rows = self._call(
@@ -455,17 +632,19 @@ class MemoryStore:
             filter=expr,
             output_fields=self._output_fields(name),
             limit=MAX_K,
+            partition_names=parts,
         )
         if len(rows) >= MAX_K:
-            rows = self._scan(name, expr, ["id", "time"])
-        rows.sort(key=lambda r: (abs(float(r["time"]) - centre), int(r["id"])))
+            keys = ["id", "time", "time_end"] if self._layout(name).rounds else ["id", "time"]
+            rows = self._scan(name, expr, keys, parts)
+        rows.sort(key=lambda r: (_gap(r, centre), int(r["id"])))
         rows = rows[:k]
         if rows and "caption" not in rows[0]:
             chosen = [int(r["id"]) for r in rows]
             rows = self._call(
                 self.client.get, name, ids=chosen, output_fields=self._output_fields(name)
             )
-        hits = [_hit(r, 1.0 / (1.0 + abs(float(r["time"]) - centre)), "time") for r in rows]
+        hits = [_hit(r, 1.0 / (1.0 + _gap(r, centre)), "time") for r in rows]
         hits.sort(key=lambda h: (h.time, h.id))
         return hits
 
@@ -492,10 +671,11 @@ class MemoryStore:
                 f"near has {len(near)} entries for {len(windows)} windows",
                 details={"field": "near"},
             )
+        name = self.name(collection)
         parts = []
         for i, (uav, t0, t1) in enumerate(windows):
             w = MemoryFilter(uav_ids=[uav], time_window=(t0, t1))
-            expr = w.to_expr()
+            expr = self._expr(name, w)
             if near is not None:
                 x, y, r = (finite_value(v, f"near[{i}]") for v in near[i])
                 if r < 0:
@@ -508,15 +688,19 @@ class MemoryStore:
         if not parts:
             return []
         expr = " or ".join(parts)
-        base = filters.to_expr() if filters else ""
+        base = self._expr(name, filters)
         if base:
             expr = f"({base}) and ({expr})"
+        partitions = self._partitions_for(name, filters)
+        if partitions == []:
+            return []
         rows = self._call(
             self.client.query,
-            self.name(collection),
+            name,
             filter=expr,
-            output_fields=self._output_fields(self.name(collection)),
+            output_fields=self._output_fields(name),
             limit=limit,
+            partition_names=partitions,
         )
         hits = [_hit(r, 1.0, "time") for r in rows]
         hits.sort(key=lambda h: (h.time, h.id))
@@ -531,17 +715,7 @@ class MemoryStore:
         k: int,
         filters: MemoryFilter | None,
     ) -> list[dict[str, Any]]:
-        expr = filters.to_expr() if filters else ""
-        res = self._call(
-            self.client.search,
-            self.name(collection),
-            data=[vec],
-            anns_field=field,
-            filter=expr,
-            limit=k,
-            output_fields=self._output_fields(self.name(collection), with_id=False),
-        )
-        return list(res[0]) if res else []
+        return self._search_many(collection, field, [vec], k, filters)[0]
 
     def _search_many(
         self,
@@ -551,25 +725,39 @@ class MemoryStore:
         k: int,
         filters: MemoryFilter | None,
     ) -> list[list[dict[str, Any]]]:
-        expr = filters.to_expr() if filters else ""
+        name = self.name(collection)
+        parts = self._partitions_for(name, filters)
+        if parts == []:
+            return [[] for _ in vecs]
         res = self._call(
             self.client.search,
-            self.name(collection),
+            name,
             data=vecs,
             anns_field=field,
-            filter=expr,
+            filter=self._expr(name, filters),
             limit=k,
-            output_fields=self._output_fields(self.name(collection), with_id=False),
+            output_fields=self._output_fields(name, with_id=False),
+            partition_names=parts,
         )
         out = [list(r) for r in res] if res else []
         return out + [[] for _ in range(len(vecs) - len(out))]
 
-    def _scan(self, name: str, expr: str, output_fields: list[str]) -> list[dict[str, Any]]:
+    def _scan(
+        self,
+        name: str,
+        expr: str,
+        output_fields: list[str],
+        partitions: list[str] | None = None,
+    ) -> list[dict[str, Any]]:
         """Every row matching ``expr`` (only ``output_fields``), past the 16384-row query cap."""
 
         def run() -> list[dict[str, Any]]:
             it = self.client.query_iterator(
-                name, batch_size=4096, filter=expr, output_fields=output_fields
+                name,
+                batch_size=4096,
+                filter=expr,
+                output_fields=output_fields,
+                partition_names=partitions,
             )
             out: list[dict[str, Any]] = []
             try:
@@ -633,12 +821,25 @@ def _check_k(k: Any, name: str) -> int:
     return int(k)
 
 
+def _gap(row: dict[str, Any], t: float) -> float:
+    """Seconds from ``t`` to the row's ``[time, time_end]`` (0 inside it)."""
+    t0 = float(row["time"])
+    t1 = float(row.get("time_end", t0))
+    return max(t0 - t, t - t1, 0.0)
+
+
+def _time_end(row: dict[str, Any]) -> float | None:
+    end = row.get("time_end")
+    return None if end is None or float(end) == float(row["time"]) else float(end)
+
+
 def _record(row: dict[str, Any]) -> MemoryRecord:
     emb = row.get("embedding")
     return MemoryRecord(
         **{f: row[f] for f in SCALAR_FIELDS},
         embedding=() if emb is None else np.asarray(emb, dtype=np.float32),
         detections=row.get("detections") or (),
+        time_end=_time_end(row),
     )
 
 
@@ -648,6 +849,7 @@ def _hit(row: dict[str, Any], score: float, source: Any) -> MemoryHit:
         score=score,
         source=source,
         detections=row.get("detections") or (),
+        time_end=_time_end(row),
     )
 
 
