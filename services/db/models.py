@@ -29,7 +29,7 @@ from sqlalchemy.orm import Mapped, mapped_column
 
 from services.db.base import Base
 
-FRAME_STATUSES = ("pending", "stored", "failed")
+FRAME_STATUSES = ("pending", "stored", "failed", "folded")  # folded: a keyframe observation
 
 
 class Uav(Base):

@@ -15,6 +15,8 @@ dangling row, page by page so a memory of 100k+ frames never sits in one query:
   SQL (repair: re-write it from SQL, which is the source of truth);
 - ``unfinished``: frames still ``pending`` / ``failed`` (not an inconsistency by itself: the
   retry queue; repair runs that retry);
+- ``folded``: global-memory frames stored as observations of a keyframe (keyframe policy):
+  counted, never expected to have a vector of their own;
 - ``missing_blobs`` (a frame names an image whose file is gone) and ``unreferenced_blobs`` (a
   file no frame names, e.g. written before a refused request): reported only. A missing image
   cannot be recreated, and an unreferenced file may belong to an upload in flight.

@@ -203,7 +203,7 @@ class FrameRead(BaseModel):
     image_sha256: str | None
     caption: str | None
     caption_source: str | None
-    status: str = Field(examples=["stored"], description="pending | stored | failed")
+    status: str = Field(examples=["stored"], description="pending | stored | failed | folded")
     error: str | None
     attempts: int
     memory_round: int | None = Field(

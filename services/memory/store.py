@@ -37,7 +37,7 @@ T = TypeVar("T")
 
 COLLECTIONS: tuple[Collection, ...] = ("global", "candidate")
 MAX_K = 16384  # Milvus' limit on topk and on offset + limit of a query
-UPSERT_BATCH = 1000
+UPSERT_BATCH = 256  # the best of the measured insert-batch curve (docs/operations.md)
 _NOT_LOADED_CODE = 101
 ALL = "id >= -9223372036854775807"  # Milvus wants a filter or a limit on a query
 #: Scalar fields with an INVERTED index in collections made since issue #23 (the only scalar

@@ -44,3 +44,23 @@ def test_smoke_two_passes_all_stored_second_pass_cached(tmp_path: Path) -> None:
     assert result["cache"]["hit"] == frames - len(distinct)
     assert result["ask"]["errors"] == 0 and result["ask"]["p50_ms"] > 0
     assert result["ratios"]["ingest_over_raw_embedding"] > 0
+
+
+@pytest.mark.slow
+def test_smoke_keyframes_invariant(tmp_path: Path) -> None:
+    """With the keyframe policy on, SQL rows = frames sent = keyframe vectors + folded rows."""
+    cmd = [sys.executable, "benchmarks/city_scale.py", "--frames", "200", "--uavs", "2"]
+    cmd += ["--frames-per-uav", "100", "--batch", "100", "--questions", "2", "--warmup", "0"]
+    cmd += ["--keyframes", "on", "--out", str(tmp_path)]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LAQA_")}
+    env["PYTHONPATH"] = str(REPO)
+    proc = subprocess.run(  # noqa: S603
+        cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600,
+        stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    result = json.loads((tmp_path / "city_scale_200_keyframes.json").read_text())
+    k = result["counts"]
+    assert result["nothing_lost"] and k["sql_rows"] == 200
+    assert k["sql_stored"] == k["milvus_vectors"] and k["sql_folded"] > 0
+    assert k["sql_stored"] + k["sql_folded"] == 200

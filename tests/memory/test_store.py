@@ -18,7 +18,8 @@ def test_ensure_collections_creates_both_with_contract_fields(store) -> None:
     desc = store.client.describe_collection(store.name("global"))
     fields = {f["name"]: f for f in desc["fields"]}
     expected = {"id", "uav_id", "round", "frame_index", "time", "x", "y", "z", "roll", "pitch"}
-    assert expected | {"yaw", "caption", "embedding", "position", "detections"} == set(fields)
+    extra = {"yaw", "caption", "embedding", "position", "detections", "time_end"}
+    assert expected | extra == set(fields)
     assert fields["id"]["is_primary"]
     assert fields["embedding"]["params"]["dim"] == store.dim
     assert fields["position"]["params"]["dim"] == 3
