@@ -579,7 +579,12 @@ def _fold_observations(
             key_vec = by_caption[caption]
         for f in group:
             vec = by_caption[f.caption or ""]
-            if key is not None and policy.folds(key.pose, key.time, key_vec, f.pose, f.time, vec):
+            has_observations = f.time_end is not None  # a keyframe retried: it stays one
+            if (
+                key is not None
+                and not has_observations
+                and policy.folds(key.pose, key.time, key_vec, f.pose, f.time, vec)
+            ):
                 f.keyframe_id = key.id
                 key.time_end = max(key.time_end or key.time, f.time)
                 folded.add(f.id)
@@ -587,7 +592,6 @@ def _fold_observations(
                     regrown[key.id] = key
             else:
                 key, key_vec = f, vec
-                f.time_end = None
     write = [f for f in ready if f.id not in folded] + list(regrown.values())
     return write, folded, list(regrown.values()), Precomputed(by_caption, ctx.embedder.dim)
 

@@ -98,3 +98,18 @@ def test_policy_off_stores_every_frame(ctx: service.IngestContext) -> None:
     items = [_item(i, float(i), 0.0, CAR) for i in range(4)]
     assert _ingest(ctx, items) == ["stored"] * 4
     assert ctx.store.count("global") == 4
+
+
+def test_a_retried_keyframe_stays_one_with_its_interval(ctx: service.IngestContext) -> None:
+    items = [_item(i, float(i), 0.1 * i, CAR) for i in range(3)]
+    assert _ingest(ctx, items) == ["stored", "folded", "folded"]
+    engine = make_engine(ctx.settings.database_url)
+    with session_scope(engine) as session:  # its vector write failed (Milvus was down)
+        key = session.query(Frame).filter(Frame.index == 0).one()
+        key.status = "failed"
+        session.commit()
+        assert service.retry_pending(session, ctx).stored == 1
+    frames = _frames(ctx)
+    assert frames[0].status == "stored" and frames[0].time_end == 2.0
+    assert {frames[i].keyframe_id for i in (1, 2)} == {frames[0].id}
+    assert ctx.store.get("global", [frames[0].id])[0].time_end == 2.0
