@@ -15,6 +15,8 @@ dangling row, page by page so a memory of 100k+ frames never sits in one query:
   SQL (repair: re-write it from SQL, which is the source of truth);
 - ``unfinished``: frames still ``pending`` / ``failed`` (not an inconsistency by itself: the
   retry queue; repair runs that retry);
+- ``folded``: global-memory frames stored as observations of a keyframe (keyframe policy):
+  counted, never expected to have a vector of their own;
 - ``missing_blobs`` (a frame names an image whose file is gone) and ``unreferenced_blobs`` (a
   file no frame names, e.g. written before a refused request): reported only. A missing image
   cannot be recreated, and an unreferenced file may belong to an upload in flight.
@@ -60,13 +62,18 @@ class CollectionCheck:
     duplicates: list[int] = field(default_factory=list)
     stale: list[int] = field(default_factory=list)
     unfinished: list[int] = field(default_factory=list)
+    folded: int = 0  # observations folded into a keyframe: members without a vector of their own
 
     @property
     def problems(self) -> int:
         return len(self.missing) + len(self.orphans) + len(self.duplicates) + len(self.stale)
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"expected": self.expected, "vectors": self.vectors}
+        out: dict[str, Any] = {
+            "expected": self.expected,
+            "vectors": self.vectors,
+            "folded": self.folded,
+        }
         for name in ("missing", "orphans", "duplicates", "stale", "unfinished"):
             ids = getattr(self, name)
             out[name] = {"count": len(ids), "sample": ids[:SAMPLE]}
@@ -183,6 +190,9 @@ def check(
                     continue
                 member = True
                 cc = report.collections[coll]
+                if row.status == "folded" and coll == "global":
+                    cc.folded += 1  # its keyframe's vector stands for it
+                    continue
                 cc.expected += 1
                 vec = vectors[coll].pop(fid, None)
                 if row.status != "stored":
