@@ -233,7 +233,7 @@ def upload_frames_batch(
     outcomes = service.ingest_frames(
         session, ctx, uav_id=uav_id, items=items, target="global", round_id=body.round_id
     )
-    if all(o.frame.status == "stored" for o in outcomes):
+    if all(o.frame.status in ("stored", "folded") for o in outcomes):
         # Milvus answers again: finish what earlier failures left behind.
         service.retry_pending(session, ctx, statuses=("failed",), limit=settings.max_batch_frames)
     if not any(o.created for o in outcomes):
@@ -355,7 +355,7 @@ def _only_octet_stream(accept: str | None) -> bool:
 def list_uav_frames(
     uav_id: UavIdPath,
     session: SessionDep,
-    status: Literal["pending", "stored", "failed"] | None = None,
+    status: Literal["pending", "stored", "failed", "folded"] | None = None,
     offset: Annotated[Int32, Query()] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[FrameRead]:

@@ -97,11 +97,12 @@ def _frame_limit(ctx: Context, u: RoundUav, n_frames: int, pilot_time_s: float) 
 
 
 def post_frames(ctx: Context, uav_id: str, frames: list) -> int:
-    """Send frames to ingestion; returns how many it reports ``stored``."""
+    """Send frames to ingestion; returns how many it kept (``stored``, or ``folded`` into a
+    keyframe by the keyframe policy: received, an observation of a stored frame)."""
     res = ctx.clients.ingestion.post_frames(
         uav_id, [frame_body(f) for f in frames], round_id=ctx.round_id
     )
-    return sum(1 for r in res if r.get("status") == "stored")
+    return sum(1 for r in res if r.get("status") in ("stored", "folded"))
 
 
 def _upload(ctx: Context, u: RoundUav, frames: list, limit: int, batch: int) -> int:
