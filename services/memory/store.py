@@ -146,9 +146,12 @@ class MemoryStore:
                     self.client.create_collection,
                     name,
                     schema=self._schema(),
-                    index_params=self._index_params(),
                     consistency_level="Strong",
                 )
+                # without waiting for each build: pymilvus polls every index's state at 0.5 s
+                # steps (6 indexes: 3 s per empty collection); the load below needs them
+                # declared, not built
+                self._call(self.client.create_index, name, self._index_params(), sync=False)
             else:
                 self._check_dim(name)
             self._call(self.client.load_collection, name)
