@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -27,8 +25,8 @@ from services.gae.models import ExamRecord
 from services.gae.schemas import ExamCreate
 from services.jobs import service as jobs
 from tests.gae.world import M0_CAPTIONS, make_world
-from tests.hardening_faults.conftest import REPO, PrivatePostgres, wait_until
-from tests.workers.conftest import worker_env
+from tests.hardening_faults.conftest import PrivatePostgres, wait_until
+from tests.workers.conftest import spawn_worker, worker_env
 from tests.workers.test_fault import MANY_CAPTIONS
 from workers.celery_app import send_exam_job
 
@@ -64,14 +62,7 @@ def test_postgres_restart_mid_exam_finishes_it_once(
     send_exam_job(s, job_id)
 
     env = worker_env(s, {"LAQA_GAE_QUEUE": s.gae_queue, "LAQA_BROKER_KEY_PREFIX": ""})
-    cmd = [sys.executable, "-m", "celery", "-A", "workers.celery_app:celery_app", "worker"]
-    cmd += ["-P", "solo", "-Q", s.gae_queue, "-n", f"w-{exam_id[:8]}@%h", "-l", "info"]
-    cmd += ["--without-gossip", "--without-mingle", "--without-heartbeat"]
-    log = open(tmp_path / "worker.log", "ab")  # noqa: SIM115
-    worker = subprocess.Popen(  # noqa: S603
-        cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-    )
-    log.close()
+    worker = spawn_worker(env, f"w-{exam_id[:8]}", tmp_path / "worker.log")
 
     def job() -> Any:
         with session_scope(w.engine) as sess:

@@ -21,7 +21,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -38,8 +37,8 @@ from services.gae.schemas import ExamCreate
 from services.jobs import service as jobs
 from services.memory.server import free_port, port_open
 from tests.gae.world import M0_CAPTIONS, make_world
-from tests.hardening_faults.conftest import REPO, wait_until
-from tests.workers.conftest import worker_env
+from tests.hardening_faults.conftest import wait_until
+from tests.workers.conftest import spawn_worker, worker_env
 from tests.workers.test_fault import MANY_CAPTIONS
 from workers.celery_app import send_exam_job
 
@@ -129,18 +128,9 @@ def test_redis_restart_mid_exam_finishes_every_exam_once(
     (exam_a, job_a, _), (exam_b, job_b, _) = made
 
     env = worker_env(s, {"LAQA_GAE_QUEUE": s.gae_queue, "LAQA_BROKER_KEY_PREFIX": ""})
-    cmd = [sys.executable, "-m", "celery", "-A", "workers.celery_app:celery_app", "worker"]
-    cmd += ["-P", "solo", "-Q", s.gae_queue, "-n", f"w-{tag}@%h", "-l", "info"]
-    cmd += ["--without-gossip", "--without-mingle", "--without-heartbeat"]
 
     def start_worker() -> subprocess.Popen[bytes]:
-        log = open(tmp_path / "worker.log", "ab")  # noqa: SIM115
-        try:
-            return subprocess.Popen(  # noqa: S603
-                cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-            )
-        finally:
-            log.close()
+        return spawn_worker(env, f"w-{tag}", tmp_path / "worker.log")
 
     worker = start_worker()
     restarts: list[int | None] = []

@@ -74,19 +74,28 @@ def worker_env(settings: Settings, queue_env: dict[str, str]) -> dict[str, str]:
     return env
 
 
+def spawn_worker(env: dict[str, str], name: str, log_path: Path) -> subprocess.Popen[bytes]:
+    """``celery worker`` on ``env``'s queue (solo pool: the task runs in the process a test
+    kills), in its own session, its output appended to ``log_path``."""
+    cmd = [sys.executable, "-m", "celery", "-A", "workers.celery_app:celery_app", "worker"]
+    cmd += ["-P", "solo", "-Q", env["LAQA_GAE_QUEUE"], "-n", f"{name}@%h", "-l", "info"]
+    cmd += ["--without-gossip", "--without-mingle", "--without-heartbeat"]
+    log = open(log_path, "ab")  # noqa: SIM115 - the child owns it
+    try:
+        return subprocess.Popen(  # noqa: S603
+            cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    finally:
+        log.close()
+
+
 @pytest.fixture
 def start_worker(tmp_path: Path) -> Iterator[Callable[..., subprocess.Popen[bytes]]]:
-    """Start ``celery worker`` (solo pool: the task runs in the process we kill)."""
+    """Start ``celery worker`` processes; SIGKILLed at the test's end if still running."""
     procs: list[subprocess.Popen[bytes]] = []
 
     def start(env: dict[str, str], name: str) -> subprocess.Popen[bytes]:
-        log = open(tmp_path / f"{name}.log", "ab")  # noqa: SIM115
-        cmd = [sys.executable, "-m", "celery", "-A", "workers.celery_app:celery_app", "worker"]
-        cmd += ["-P", "solo", "-Q", env["LAQA_GAE_QUEUE"], "-n", f"{name}@%h", "-l", "info"]
-        cmd += ["--without-gossip", "--without-mingle", "--without-heartbeat"]
-        proc = subprocess.Popen(  # noqa: S603
-            cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-        )
+        proc = spawn_worker(env, name, tmp_path / f"{name}.log")
         procs.append(proc)
         return proc
 
