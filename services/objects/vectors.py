@@ -42,13 +42,9 @@ def ensure(store: MemoryStore) -> str:
         schema.add_field("embedding", DataType.FLOAT_VECTOR, dim=store.dim)
         params = store.client.prepare_index_params()
         params.add_index("embedding", index_type="FLAT", metric_type="IP")
-        store._call(
-            store.client.create_collection,
-            name,
-            schema=schema,
-            index_params=params,
-            consistency_level="Strong",
-        )
+        store._call(store.client.create_collection, name, schema=schema, consistency_level="Strong")
+        # declared, not waited for (as MemoryStore.ensure_collections: pymilvus polls at 0.5 s)
+        store._call(store.client.create_index, name, params, sync=False)
     store._call(store.client.load_collection, name)
     _ensured.add(key)
     return name
