@@ -1,16 +1,7 @@
 """Allocation at fleet scale: time and quality per solver and K, against the exact optimum
 (small K) or auto's certified upper bound (large K), with a log-log plot of time vs K.
 
-Instance families (`FAMILIES`), all with the paper's radio (σ² = −70 dBm, B = 10 MHz, T = 600 s,
-1050 × 1.6 Mbit payloads, 10 pilot frames, T_Pilot = 2.1 s given, MRC):
-
-- ``town04``: d ~ U[50, 250] m, Rayleigh, α = 3, h0 = −30 dB, N = 64 antennas (the paper's
-  geometry with a smaller array, so interference matters);
-- ``clustered``: UAVs in 5 tight clusters whose channels share a direction (strong
-  intra-cluster interference after MRC);
-- ``strong_one``: one link 20 dB stronger than the rest, the others far (150–400 m);
-- budgets ``tight`` (P_sum = 0.05 W) and ``loose`` (P_sum = 3 W), P_max = 0.1 W;
-- weights η ``uniform`` (η, QoM ~ U[0, 1]) and ``skewed`` (η ~ Pareto(1.2), summing to one).
+Instance families: `services.allocation.families` (3 geometries × 2 budgets × 2 weight laws).
 
 Run: ``python benchmarks/allocation_scaling.py [--ks 10,30,100,300,1000] [--instances 3]
 [--with-1e4]``. Writes benchmarks/results/allocation_scaling.md and allocation_scaling.png.
@@ -19,84 +10,20 @@ Run: ``python benchmarks/allocation_scaling.py [--ks 10,30,100,300,1000] [--inst
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from services.allocation.auto import upper_bound
-from services.allocation.channel import mrc_gains
+from services.allocation.families import BUDGETS, FAMILIES, GEOMETRIES, make_instance
 from services.allocation.problem import Instance
 from services.allocation.solvers import run
 
 RESULTS = Path(__file__).resolve().parent / "results"
-NOISE_W = 1e-10
-FRAME_BITS, FRAMES, PILOT_FRAMES = 1.6e6, 1050, 10
-
-
-def _rayleigh(d: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    scale = np.sqrt(1e-3 * d**-3.0)
-    cn = rng.standard_normal((d.size, n)) + 1j * rng.standard_normal((d.size, n))
-    return scale[:, None] * cn / np.sqrt(2.0)
-
-
-def channels_town04(k: int, rng: np.random.Generator, n: int = 64) -> np.ndarray:
-    return _rayleigh(rng.uniform(50.0, 250.0, k), n, rng)
-
-
-def channels_clustered(k: int, rng: np.random.Generator, n: int = 64) -> np.ndarray:
-    centre = rng.integers(0, 5, k)
-    base = rng.standard_normal((5, n)) + 1j * rng.standard_normal((5, n))
-    own = rng.standard_normal((k, n)) + 1j * rng.standard_normal((k, n))
-    h = base[centre] + 0.5 * own
-    h /= np.linalg.norm(h, axis=1, keepdims=True) / np.sqrt(n)
-    d = rng.uniform(50.0, 250.0, k)
-    return np.sqrt(1e-3 * d**-3.0)[:, None] * h
-
-
-def channels_strong_one(k: int, rng: np.random.Generator, n: int = 64) -> np.ndarray:
-    d = rng.uniform(150.0, 400.0, k)
-    d[0] = 50.0 * 10 ** (-20 / 30)  # 20 dB above a 50 m link
-    return _rayleigh(d, n, rng)
-
-
-GEOMETRIES: dict[str, Callable[[int, np.random.Generator], np.ndarray]] = {
-    "town04": channels_town04,
-    "clustered": channels_clustered,
-    "strong_one": channels_strong_one,
-}
-BUDGETS = {"tight": 0.05, "loose": 3.0}
-FAMILIES = list(itertools.product(GEOMETRIES, BUDGETS, ("uniform", "skewed")))
-
-
-def make_instance(
-    geometry: str, budget: str, weights: str, k: int, rng: np.random.Generator
-) -> Instance:
-    """One instance of a family (module doc)."""
-    gains = mrc_gains(GEOMETRIES[geometry](k, rng))
-    qom = rng.uniform(0, 1, k)
-    if weights == "uniform":
-        eta = rng.uniform(0, 1, k)
-    else:
-        eta = rng.pareto(1.2, k) + 1e-3
-        eta /= eta.sum()
-    return Instance(
-        ids=tuple(f"uav-{i:05d}" for i in range(k)),
-        qom=qom,
-        eta=eta,
-        payload_bits=np.full(k, FRAMES * FRAME_BITS),
-        pilot_bits=np.full(k, PILOT_FRAMES * FRAME_BITS),
-        gains=gains,
-        bandwidth_hz=1e7,
-        noise_power_w=NOISE_W,
-        deadline_s=600.0,
-        p_max_w=0.1,
-        p_sum_w=BUDGETS[budget],
-        pilot_time_s=2.1,
-    )
+__all__ = ["FAMILIES", "GEOMETRIES", "BUDGETS", "make_instance"]
+"""The families live in services.allocation.families (the learned solvers train on them)."""
 
 
 def _timed(inst: Instance, solver: str, **opts: object) -> tuple[float, float, dict]:

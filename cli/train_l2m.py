@@ -65,7 +65,15 @@ def _bar_callback(bar: Any, task: Any, info: Callable[[float], str]) -> Callable
 def register(app: typer.Typer) -> None:
     @app.command("train-l2m")
     def train_l2m_cmd(
-        instances: int = typer.Option(4000, "--instances", min=1, help="Training instances."),
+        model: str = typer.Option(
+            "paper",
+            "--model",
+            help="paper: the paper's L2M (weights/l2m_k10.pt); set: the permutation-invariant "
+            "set-encoder L2M trained on a family mixture (weights/l2m_set.pt).",
+        ),
+        instances: int = typer.Option(
+            4000, "--instances", min=1, help="Training instances (--model set: per K, 300)."
+        ),
         k: int = typer.Option(10, "--k", min=1, help="UAVs per training instance."),
         seed: int = typer.Option(0, "--seed", help="Seed of instances, init and batch order."),
         out: Path = typer.Option(
@@ -79,9 +87,15 @@ def register(app: typer.Typer) -> None:
             200, "--validation", min=0, help="Fresh instances to check against exact (0: skip)."
         ),
     ) -> None:
-        """Train L2M on Town04 instances labelled by PSO, and save weights + model card."""
+        """Train L2M (the paper's, or the set encoder on mixed families); save weights + card."""
         from services.allocation.learned.training import train_l2m
 
+        if model == "set":
+            _train_set(instances, seed, out, epochs)
+            return
+        if model != "paper":
+            typer.echo(f"error: --model must be 'paper' or 'set', got {model!r}", err=True)
+            raise typer.Exit(2)
         with _training_bars(remaining=True) as (console, bar):
             t_label = bar.add_task(f"labels ({label_solver})", total=instances, info="")
             t_epoch = bar.add_task("epochs", total=epochs, info="")
@@ -98,6 +112,28 @@ def register(app: typer.Typer) -> None:
                 n_validation=validation,
                 estimator={"epochs": epochs},
                 on_label=on_label,
+                on_epoch=_bar_callback(bar, t_epoch, lambda loss: f"loss {loss:.4f}"),
+            )
+        console.print(f"wrote {result.path} and {Path(str(result.path)).with_suffix('.json')}")
+        _print_card(result.card)
+
+    def _train_set(instances: int, seed: int, out: Path, epochs: int) -> None:
+        """``--model set``: the family mixture, exact / certified-auto labels, set encoder."""
+        from services.allocation.learned.training import train_l2m_set
+
+        n_per_k = 300 if instances == 4000 else instances  # 4000 is the paper model's default
+        n_epochs = 40 if epochs == 60 else epochs
+        path = Path("l2m_set.pt") if out == Path("l2m_k10.pt") else out
+        with _training_bars(remaining=True) as (console, bar):
+            t_label = bar.add_task("labels (exact / auto)", total=None, info="")
+            t_epoch = bar.add_task("epochs", total=n_epochs, info="")
+            result = train_l2m_set(
+                n_per_k=n_per_k,
+                n_per_big_k=max(1, n_per_k // 5),
+                seed=seed,
+                out=path,
+                estimator={"epochs": n_epochs},
+                on_label=lambda done, total: bar.update(t_label, completed=done, total=total),
                 on_epoch=_bar_callback(bar, t_epoch, lambda loss: f"loss {loss:.4f}"),
             )
         console.print(f"wrote {result.path} and {Path(str(result.path)).with_suffix('.json')}")

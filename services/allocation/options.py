@@ -140,6 +140,19 @@ class L2MOptions(SolverOptions):
     )
 
 
+class SetL2MOptions(SolverOptions):
+    """Options of ``l2m_set``."""
+
+    decoder: Literal["refine", "best", "expected", "proba"] = Field(
+        default="refine",
+        description="Admission order(s): 'best' of p·w and p orders; 'refine' also re-walks "
+        "that order without each of the first members it admitted (drop-one and refill).",
+    )
+    refine_members: int = Field(
+        default=3, ge=0, le=16, description="How many first-admitted members 'refine' drops."
+    )
+
+
 class PsoWarmOptions(SolverOptions):
     """Options of ``pso_warm`` (PSO warm-started from auto)."""
 
@@ -182,6 +195,7 @@ AnyOptions = (
     | WaterfillingOptions
     | RelaxRoundOptions
     | L2MOptions
+    | SetL2MOptions
     | SenCenOptions
     | TradeoffOptions
     | NoOptions

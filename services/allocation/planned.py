@@ -36,7 +36,7 @@ from services.allocation.schedule import (
 from services.errors import InvalidInput
 
 PLANNED_CHECK_SOLVERS = frozenset(
-    {"auto", "pso", "exact", "l2m", "dqn", "relax_round", "waterfilling", "tradeoff"}
+    {"auto", "pso", "exact", "l2m", "l2m_set", "dqn", "relax_round", "waterfilling", "tradeoff"}
 )
 """MemCen's solvers: the ones whose set the planned-channel check applies to."""
 

@@ -89,6 +89,7 @@ MODULE_OF: dict[str, str] = {
     "tradeoff": _A + "tradeoff",
     "relax_round": _A + "relax_round",
     "l2m": _A + "learned.l2m",
+    "l2m_set": _A + "learned.set_l2m",
     "dqn": _A + "learned.dqn",
     **{b: _A + "baselines" for b in ("remember", "comcen", "sencen", "faircen", "greedy")},
     "semcom": _A + "baselines",

@@ -133,6 +133,7 @@ _SOLVERS = [
     "faircen",
     "waterfilling",
     "l2m",
+    "l2m_set",
 ]
 _log = st.floats(min_value=-30, max_value=6)
 

@@ -41,3 +41,25 @@ def test_train_l2m_refuses_unknown_label_solver(tmp_path) -> None:
     assert res.exit_code == 2
     assert "label_solver" in res.output
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_train_l2m_set_model_reproduces_its_weights(tmp_path) -> None:
+    from services.allocation.learned.set_l2m import SetL2MSolver
+
+    runner = CliRunner()
+    args = ["train-l2m", "--model", "set", "--instances", "2", "--epochs", "2", "--seed", "3"]
+    paths = [tmp_path / "a.pt", tmp_path / "b.pt"]
+    for p in paths:
+        res = runner.invoke(app, [*args, "--out", str(p)])
+        assert res.exit_code == 0, res.output
+    card = json.loads(paths[0].with_suffix(".json").read_text())
+    assert card["model"] == "l2m_set" and card["train_instances"] == 7 * 2 + 2 * 1
+    assert card == json.loads(paths[1].with_suffix(".json").read_text())
+    a, b = (SetL2MSolver.load(p) for p in paths)
+    for name, t in a.state_.items():
+        assert np.array_equal(t.numpy(), b.state_[name].numpy()), name
+
+
+def test_train_l2m_refuses_unknown_model(tmp_path) -> None:
+    res = CliRunner().invoke(app, [*ARGS, "--model", "mlp", "--out", str(tmp_path / "x.pt")])
+    assert res.exit_code == 2

@@ -30,3 +30,31 @@ def random_instances(seed: int, k: int, n: int, **town04: Any) -> list[Instance]
     """
     rng = np.random.default_rng([int(seed), int(k), 0x1A0A])
     return [town04_instance(k, rng, **town04) for _ in range(n)]
+
+
+TRAIN_GEOMETRIES = ("town04", "clustered")
+"""Geometries of the set-L2M training mixture; ``strong_one`` and the paper's N = 256 Town04
+are held out (benchmarks/l2m_families.py tests on them)."""
+TRAIN_DEADLINE_S = (100.0, 600.0)
+TRAIN_P_SUM_W = (0.02, 5.0)
+
+
+def mixture_instances(seed: int, ks: tuple[int, ...], n_per_k: int) -> list[Instance]:
+    """A training mixture: for each K, ``n_per_k`` instances of random families.
+
+    Each instance draws its geometry from TRAIN_GEOMETRIES, P_sum log-uniformly from
+    TRAIN_P_SUM_W, the deadline uniformly from TRAIN_DEADLINE_S and the weight law (uniform or
+    skewed) at random, so one network sees many budgets, SINR regimes and sizes.
+    """
+    from services.allocation.families import make_instance
+
+    out = []
+    for k in ks:
+        rng = np.random.default_rng([int(seed), int(k), 0x5E7])
+        for _ in range(n_per_k):
+            geometry = TRAIN_GEOMETRIES[int(rng.integers(len(TRAIN_GEOMETRIES)))]
+            p_sum = float(np.exp(rng.uniform(*np.log(TRAIN_P_SUM_W))))
+            weights = ("uniform", "skewed")[int(rng.integers(2))]
+            deadline = float(rng.uniform(*TRAIN_DEADLINE_S))
+            out.append(make_instance(geometry, p_sum, weights, k, rng, deadline_s=deadline))
+    return out

@@ -105,7 +105,7 @@ def greedy_admit(instance: Instance, order: Sequence[int]) -> tuple[np.ndarray, 
             members, best, used = [i], [p_alone[i]], p_alone[i]
             continue
         idx = [*members, i]
-        _, _, p, info = dgesv(a_full[np.ix_(idx, idx)], b_full[idx])
+        _, _, p, info = dgesv(a_full[idx][:, idx], b_full[idx])
         if info != 0:
             continue
         pl = p.tolist()
@@ -145,9 +145,14 @@ def decode(
         orders = [np.argsort(-scores, kind="stable")]
     w = instance.weights
     best_sel, best_p, best_val, best_n = None, None, -1.0, 0
+    seen: list[list[int]] = []
     for n, order in enumerate(orders):
         # a zero-weight UAV adds nothing and would only spend power and cause interference
-        sel, p = greedy_admit(instance, [i for i in order if w[i] > 0])
+        walk = [int(i) for i in order if w[i] > 0]
+        if walk in seen:  # the same walk admits the same set: decode it once
+            continue
+        seen.append(walk)
+        sel, p = greedy_admit(instance, walk)
         val = float(w[sel].sum())
         if val > best_val:
             best_sel, best_p, best_val, best_n = sel, p, val, n

@@ -171,3 +171,91 @@ def train_dqn(
         }
     path = model.save(out, card=card) if out is not None else None
     return TrainResult(model=model, card=card, path=path)
+
+
+SET_EXACT_KS = (4, 6, 8, 10, 12, 14, 16)
+SET_AUTO_KS = (24, 32)
+AUTO_LABEL_OPTIONS = {"exact_below": 0, "time_limit_s": 60.0}
+
+
+def set_labels(
+    instances: Sequence[Instance], progress: StepProgress | None = None
+) -> tuple[list[np.ndarray], int]:
+    """Labels of the set-L2M mixture: the exact optimum up to K = 16, else certified ``auto``.
+
+    ``auto`` runs without its time-limited branch-and-bound and with a time limit that never
+    binds, so every label is a deterministic function of the instance (the same weights on a
+    busy machine). Returns the 0/1 selections and how many ``auto`` labels were not certified
+    optimal.
+    """
+    from services.allocation.solvers import run
+
+    labels, unproven = [], 0
+    for n, inst in enumerate(instances):
+        if inst.k <= max(SET_EXACT_KS):
+            dec = run(inst, "exact", {"max_uavs": inst.k})
+        else:
+            dec = run(inst, "auto", AUTO_LABEL_OPTIONS)
+            unproven += int(dec.diagnostics["certificate"]["stopped_by"] != "optimal")
+        labels.append(np.asarray(dec.selected, dtype=bool))
+        if progress is not None:
+            progress(n + 1, len(instances))
+    return labels, unproven
+
+
+def train_l2m_set(
+    *,
+    n_per_k: int = 300,
+    n_per_big_k: int = 60,
+    seed: int = 0,
+    out: str | Path | None = None,
+    estimator: dict[str, Any] | None = None,
+    on_label: StepProgress | None = None,
+    on_epoch: EpochProgress | None = None,
+) -> TrainResult:
+    """Draw the family mixture (`instances.mixture_instances`), label it, fit set-L2M, save.
+
+    ``n_per_k`` instances at each K of SET_EXACT_KS (exact labels) and ``n_per_big_k`` at each
+    K of SET_AUTO_KS (certified auto labels); ``seed`` seeds the instances, initialisation and
+    batch order, so the same call writes the same weights.
+    """
+    from services.allocation.learned.instances import (
+        TRAIN_DEADLINE_S,
+        TRAIN_GEOMETRIES,
+        TRAIN_P_SUM_W,
+        mixture_instances,
+    )
+    from services.allocation.learned.set_l2m import FORMAT_VERSION as SET_FORMAT
+    from services.allocation.learned.set_l2m import SetL2MSolver
+
+    if n_per_k < 1 or n_per_big_k < 0:
+        raise InvalidInput("instances: must be ≥ 1", details={"field": "instances"})
+    instances = mixture_instances(seed, SET_EXACT_KS, n_per_k)
+    if n_per_big_k:
+        instances += mixture_instances(seed, SET_AUTO_KS, n_per_big_k)
+    labels, unproven = set_labels(instances, progress=on_label)
+    model = SetL2MSolver(**{"seed": seed, **(estimator or {})})
+    model.fit(instances, labels, progress=on_epoch)
+    card: dict[str, Any] = {
+        "model": "l2m_set",
+        "format_version": SET_FORMAT,
+        "label_solver": f"exact (K <= {max(SET_EXACT_KS)}), auto {AUTO_LABEL_OPTIONS} (K in "
+        f"{list(SET_AUTO_KS)})",
+        "auto_labels_not_proven_optimal": unproven,
+        "train_instances": len(instances),
+        "k_train": {"exact": list(SET_EXACT_KS), "auto": list(SET_AUTO_KS)},
+        "n_per_k": n_per_k,
+        "n_per_big_k": n_per_big_k,
+        "seed": seed,
+        "distribution": {
+            "geometries": list(TRAIN_GEOMETRIES),
+            "p_sum_w_log_uniform": list(TRAIN_P_SUM_W),
+            "deadline_s_uniform": list(TRAIN_DEADLINE_S),
+            "weights": ["uniform", "skewed"],
+            "generator": "services.allocation.families.make_instance",
+        },
+        "hyper_parameters": model.get_params(),
+        "final_train_loss": round(model.loss_curve_[-1], 6),
+    }
+    path = model.save(out, card=card) if out is not None else None
+    return TrainResult(model=model, card=card, path=path)  # type: ignore[arg-type]

@@ -1,0 +1,424 @@
+"""A permutation-invariant L2M (``l2m_set``): a set encoder with interference-biased attention.
+
+Why a second L2M: the paper's L2M (`l2m.py`) scores each UAV from its own features plus a few
+instance averages, trained on one distribution; on families it never saw it averaged 0.89 of the
+optimum with a worst case of 0.36. This one sees every pair: each UAV attends to every other one
+with a bias learned from the pair's coupling (how much power each would have to add for the
+other), so "these two cannot share the channel" is visible to the network, not only averages.
+
+Network (torch for training, NumPy for inference; both in this module and checked equal):
+node features x_i (the scale-free slot features of `features.py`) → MLP → h_i ∈ R^d; then
+``layers`` rounds of h_i ← h_i + ReLU(W [h_i, Σ_j α_ij (V h_j + U e_ij), mean_j h_j]) with
+α_i· = softmax_j(q_i·k_j / √d + b·e_ij) over the other UAVs; then a linear logit. Nothing
+depends on the UAVs' order or count, so one set of weights serves any K.
+
+Pair features e_ij (j's effect on i, all scale-free): ln(1 + γ_j I_ij / H_j) (i's extra power, as
+a share of its single-user power, when j sends at its own single-user power), the same for i on
+j, and ln(1 + a_ij a_ji) with a_ij = γ_i I_ij / H_i (a product ≥ 1 makes the pair infeasible at
+any power).
+
+The decoder is L2M's (`l2m.decode`): admission in predicted order under the exact minimal-power
+test, so every decision is feasible by construction. Its default here, ``refine``, then re-walks
+the winning order once without each of the first few UAVs it admitted (drop-one and refill):
+where interference lets only a few UAVs in, one early wrong pick blocks the rest, and this undoes
+it at a few more exact tests (benchmarks/l2m_families.py reports both decoders).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.allocation.learned.features import FEATURE_NAMES, N_FEATURES, slot_features
+from services.allocation.learned.l2m import (
+    decode,
+    decoder_orders,
+    greedy_admit,
+    instance_arrays,
+    torch_threads,
+)
+from services.allocation.learned.persistence import load_weights, save_weights
+from services.allocation.options import SetL2MOptions
+from services.allocation.problem import Decision, Instance, make_decision
+from services.allocation.solvers import Capabilities, Solver, register
+from services.errors import InvalidInput
+
+FORMAT = "laqa-l2m-set"
+FORMAT_VERSION = 1
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "l2m_set.pt"
+PAIR_NAMES = ("extra_power_in", "extra_power_out", "mutual_coupling")
+N_PAIR = len(PAIR_NAMES)
+_PAIR_CLIP = 20.0
+
+DECODERS = ("refine", "best", "expected", "proba")
+Progress = Callable[[int, int, float], None]
+
+
+def pair_features(instance: Instance) -> np.ndarray:
+    """Scale-free coupling of every ordered pair (module doc), shape (K, K, N_PAIR), float32."""
+    gains = np.asarray(instance.gains, dtype=float)
+    h = np.diag(gains)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        gamma = np.asarray(instance.gamma, dtype=float)
+        a = gamma[:, None] * gains / h[:, None]  # a_ij = γ_i I_ij / H_i
+        extra_in = gains * (gamma / h)[None, :]  # γ_j I_ij / H_j
+        mutual = a * a.T
+    out = np.stack([extra_in, extra_in.T, mutual], axis=-1)
+    out = np.log1p(np.nan_to_num(out, nan=_PAIR_CLIP, posinf=np.expm1(_PAIR_CLIP)))
+    out = np.minimum(out, _PAIR_CLIP)
+    out[np.arange(h.size), np.arange(h.size)] = 0.0
+    return out.astype(np.float32)
+
+
+def node_features(instance: Instance) -> np.ndarray:
+    """Per-UAV features (`features.slot_features`), shape (K, N_FEATURES)."""
+    return slot_features(instance_arrays(instance))
+
+
+def build_network(n_node: int, n_pair: int, dim: int, layers: int) -> Any:
+    """The torch set encoder (module doc); forward(x (B,K,F), e (B,K,K,E), mask (B,K)) → logits."""
+    import torch
+    from torch import nn
+
+    class SetNet(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.embed = nn.Sequential(nn.Linear(n_node, dim), nn.ReLU(), nn.Linear(dim, dim))
+            self.q = nn.ModuleList(nn.Linear(dim, dim, bias=False) for _ in range(layers))
+            self.k = nn.ModuleList(nn.Linear(dim, dim, bias=False) for _ in range(layers))
+            self.v = nn.ModuleList(nn.Linear(dim, dim) for _ in range(layers))
+            self.u = nn.ModuleList(nn.Linear(n_pair, dim, bias=False) for _ in range(layers))
+            self.b = nn.ModuleList(nn.Linear(n_pair, 1, bias=False) for _ in range(layers))
+            self.mix = nn.ModuleList(nn.Linear(3 * dim, dim) for _ in range(layers))
+            self.head = nn.Sequential(nn.Linear(dim, dim), nn.ReLU(), nn.Linear(dim, 1))
+
+        def forward(self, x: Any, e: Any, mask: Any) -> Any:
+            k = x.shape[1]
+            eye = torch.eye(k, dtype=torch.bool)
+            other = mask[:, None, :] & mask[:, :, None] & ~eye  # (B, K, K): j ≠ i, both real
+            n_real = mask.sum(dim=1, keepdim=True).clamp(min=1).unsqueeze(-1)
+            h = self.embed(x)
+            for li in range(len(self.q)):
+                s = self.q[li](h) @ self.k[li](h).transpose(1, 2) / dim**0.5
+                s = s + self.b[li](e).squeeze(-1)
+                s = s.masked_fill(~other, -1e9)
+                alpha = torch.softmax(s, dim=-1) * other.any(-1, keepdim=True)
+                msg = alpha @ self.v[li](h) + (alpha.unsqueeze(-1) * self.u[li](e)).sum(2)
+                pooled = (h * mask.unsqueeze(-1)).sum(1, keepdim=True) / n_real
+                ctx = torch.cat([h, msg, pooled.expand_as(h)], dim=-1)
+                h = h + torch.relu(self.mix[li](ctx))
+            return self.head(h).squeeze(-1)
+
+    return SetNet()
+
+
+def numpy_params(state: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Weights for `forward_numpy`: float64, every matrix transposed once (``x @ W``)."""
+    out = {}
+    for name, t in state.items():
+        a = t.detach().numpy().astype(np.float64)
+        out[name] = np.ascontiguousarray(a.T) if a.ndim == 2 else a
+    return out
+
+
+def _np_lin(p: dict[str, np.ndarray], name: str, x: np.ndarray) -> np.ndarray:
+    y = x @ p[name + ".weight"]
+    bias = p.get(name + ".bias")
+    return y if bias is None else y + bias
+
+
+def forward_numpy(
+    p: dict[str, np.ndarray], layers: int, x: np.ndarray, e: np.ndarray
+) -> np.ndarray:
+    """The network's logits for one instance, in NumPy: x (K, F), e (K, K, E) → (K,).
+
+    ``p`` from `numpy_params`. Same arithmetic as the torch module, reordered for small K: the
+    pair terms are contracted with α before their linear maps (Σ_j α_ij U e_ij = U Σ_j α_ij e_ij),
+    and the mix layer's input blocks are separate matmuls instead of a concatenation.
+    """
+    k, dim = x.shape[0], p["embed.2.weight"].shape[1]
+    h = _np_lin(p, "embed.2", np.maximum(_np_lin(p, "embed.0", x), 0.0))
+    diag = np.arange(k)
+    for li in range(layers):
+        s = (h @ p[f"q.{li}.weight"]) @ (h @ p[f"k.{li}.weight"]).T * dim**-0.5
+        s += (e @ p[f"b.{li}.weight"])[..., 0]
+        s[diag, diag] = -np.inf
+        if k > 1:
+            s = np.exp(s - s.max(axis=1, keepdims=True))
+            alpha = s / s.sum(axis=1, keepdims=True)
+        else:
+            alpha = np.zeros_like(s)
+        pair = (alpha[:, :, None] * e).sum(axis=1)
+        msg = alpha @ _np_lin(p, f"v.{li}", h) + pair @ p[f"u.{li}.weight"]
+        w_mix = p[f"mix.{li}.weight"]
+        z = h @ w_mix[:dim] + msg @ w_mix[dim : 2 * dim]
+        z += h.mean(axis=0) @ w_mix[2 * dim :] + p[f"mix.{li}.bias"]
+        h = h + np.maximum(z, 0.0)
+    return _np_lin(p, "head.2", np.maximum(_np_lin(p, "head.0", h), 0.0))[:, 0]
+
+
+class SetL2MSolver:
+    """Set-encoder L2M estimator: ``fit(instances, labels)``, ``predict(instance) -> Decision``.
+
+    Instances may have any K (training mixes sizes). Hyper-parameters: ``dim`` (width),
+    ``layers`` (attention rounds), ``lr``/``weight_decay`` (AdamW), ``epochs``, ``batch_size``,
+    ``seed`` (initialisation and batch order: training is reproducible on CPU), ``decoder``.
+    """
+
+    def __init__(
+        self,
+        dim: int = 32,
+        layers: int = 2,
+        lr: float = 3e-3,
+        weight_decay: float = 1e-4,
+        epochs: int = 40,
+        batch_size: int = 64,
+        seed: int = 0,
+        decoder: str = "refine",
+    ) -> None:
+        if decoder not in DECODERS:
+            raise InvalidInput(
+                f"decoder: must be one of {DECODERS}, got {decoder!r}", details={"field": "decoder"}
+            )
+        self.dim, self.layers = int(dim), int(layers)
+        self.lr, self.weight_decay = float(lr), float(weight_decay)
+        self.epochs, self.batch_size, self.seed = int(epochs), int(batch_size), int(seed)
+        self.decoder = decoder
+
+    def get_params(self) -> dict[str, Any]:
+        return {
+            "dim": self.dim,
+            "layers": self.layers,
+            "lr": self.lr,
+            "weight_decay": self.weight_decay,
+            "epochs": self.epochs,
+            "batch_size": self.batch_size,
+            "seed": self.seed,
+            "decoder": self.decoder,
+        }
+
+    # --- training -------------------------------------------------------------------------
+    def fit(
+        self,
+        instances: Sequence[Instance],
+        labels: Sequence[np.ndarray],
+        *,
+        progress: Progress | None = None,
+    ) -> SetL2MSolver:
+        """Train on instances (any K) and their 0/1 selections (K,) each."""
+        if len(instances) == 0 or len(instances) != len(labels):
+            raise InvalidInput(
+                f"labels: need one label per instance, got {len(labels)} for {len(instances)}",
+                details={"field": "labels"},
+            )
+        xs = [node_features(i) for i in instances]
+        es = [pair_features(i) for i in instances]
+        self._fit_scaler(xs, es)
+        with torch_threads(1):
+            self._train(xs, es, [np.asarray(lab, dtype=np.float32) for lab in labels], progress)
+        self.n_train_ = len(instances)
+        return self
+
+    def _fit_scaler(self, xs: list[np.ndarray], es: list[np.ndarray]) -> None:
+        nodes = np.concatenate(xs)
+        pairs = np.concatenate([e[~np.eye(e.shape[0], dtype=bool)] for e in es if e.shape[0] > 1])
+        self.node_mean_, self.node_std_ = _moments(nodes)
+        self.pair_mean_, self.pair_std_ = _moments(pairs)
+
+    def _scaled(self, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return (x - self.node_mean_) / self.node_std_, (e - self.pair_mean_) / self.pair_std_
+
+    def _scaled64(self, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nm, ns, pm, ps = self.scalers_np_
+        return (x - nm) / ns, (e - pm) / ps
+
+    def _batches(
+        self, xs: list[np.ndarray], es: list[np.ndarray], ys: list[np.ndarray]
+    ) -> list[tuple[Any, ...]]:
+        """Padded tensors, one tuple per mini-batch of equal-K instances (x, e, mask, y)."""
+        import torch
+
+        by_k: dict[int, list[int]] = {}
+        for n, x in enumerate(xs):
+            by_k.setdefault(x.shape[0], []).append(n)
+        out = []
+        for k in sorted(by_k):
+            idx = by_k[k]
+            for s in range(0, len(idx), self.batch_size):
+                part = idx[s : s + self.batch_size]
+                sc = [self._scaled(xs[n], es[n]) for n in part]
+                out.append(
+                    (
+                        torch.from_numpy(np.stack([a for a, _ in sc]).astype(np.float32)),
+                        torch.from_numpy(np.stack([b for _, b in sc]).astype(np.float32)),
+                        torch.ones((len(part), k), dtype=torch.bool),
+                        torch.from_numpy(np.stack([ys[n] for n in part])),
+                    )
+                )
+        return out
+
+    def _train(
+        self,
+        xs: list[np.ndarray],
+        es: list[np.ndarray],
+        ys: list[np.ndarray],
+        progress: Progress | None,
+    ) -> None:
+        import torch
+
+        torch.manual_seed(self.seed)
+        gen = torch.Generator().manual_seed(self.seed)
+        net = build_network(N_FEATURES, N_PAIR, self.dim, self.layers)
+        opt = torch.optim.AdamW(net.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(self.epochs, 1))
+        batches = self._batches(xs, es, ys)
+        self.loss_curve_: list[float] = []
+        for epoch in range(self.epochs):
+            net.train()
+            total, count = 0.0, 0
+            for b in torch.randperm(len(batches), generator=gen).tolist():
+                x, e, mask, y = batches[b]
+                logits = net(x, e, mask)
+                loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, y)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                total += float(loss.detach()) * y.numel()
+                count += y.numel()
+            sched.step()
+            self.loss_curve_.append(total / count)
+            if progress is not None:
+                progress(epoch + 1, self.epochs, self.loss_curve_[-1])
+        net.eval()
+        self.state_ = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        self._export()
+
+    def _export(self) -> None:
+        self.params_np_ = numpy_params(self.state_)
+        self.scalers_np_ = tuple(
+            np.asarray(getattr(self, n + "_"), dtype=np.float64)
+            for n in ("node_mean", "node_std", "pair_mean", "pair_std")
+        )
+
+    # --- inference ------------------------------------------------------------------------
+    def predict_proba(self, instance: Instance) -> np.ndarray:
+        """Predicted probability that each UAV is in the optimal set, shape (K,)."""
+        if not hasattr(self, "params_np_"):
+            raise InvalidInput("l2m_set: model is not fitted; call fit() or load()")
+        if instance.k == 0:
+            return np.zeros(0)
+        x, e = self._scaled64(node_features(instance), pair_features(instance))
+        logits = forward_numpy(self.params_np_, self.layers, x, e)
+        with np.errstate(over="ignore"):
+            return 1.0 / (1.0 + np.exp(-logits))
+
+    def predict(
+        self, instance: Instance, decoder: str | None = None, refine_members: int = 3
+    ) -> Decision:
+        """A feasible decision: the exact-test decoder over the predicted probabilities."""
+        decoder = decoder or self.decoder
+        if instance.k == 0:
+            return make_decision(instance, np.zeros(0, dtype=bool), np.zeros(0))
+        proba = self.predict_proba(instance)
+        base = "best" if decoder == "refine" else decoder
+        orders = decoder_orders(proba, instance.weights, base)
+        dec = decode(instance, proba, orders=orders, model="l2m_set", decoder=decoder)
+        if decoder != "refine" or refine_members == 0:
+            return dec
+        return refine(instance, dec, orders[dec.diagnostics["order_used"]], refine_members)
+
+    # --- persistence ----------------------------------------------------------------------
+    def save(self, path: str | Path, *, card: dict[str, Any] | None = None) -> Path:
+        """Versioned torch file (state dict, hyper-parameters, scalers); ``card`` → ``.json``."""
+        import torch
+
+        blob = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "params": self.get_params(),
+            "feature_names": list(FEATURE_NAMES),
+            "pair_names": list(PAIR_NAMES),
+            "scalers": {
+                name: torch.from_numpy(np.asarray(getattr(self, name + "_"), dtype=np.float32))
+                for name in ("node_mean", "node_std", "pair_mean", "pair_std")
+            },
+            "state_dict": self.state_,
+            "n_train": self.n_train_,
+            "loss_curve": list(self.loss_curve_),
+        }
+        return save_weights(path, blob, card=card)
+
+    @classmethod
+    def load(cls, path: str | Path) -> SetL2MSolver:
+        """Read a file written by ``save``; refuses other formats, versions and features."""
+        blob = load_weights(
+            path,
+            fmt=FORMAT,
+            label="set-L2M",
+            version=FORMAT_VERSION,
+            retrain_hint=f"this LAQA reads version {FORMAT_VERSION}; retrain with `laqa train-l2m`",
+        )
+        if list(blob["feature_names"]) != list(FEATURE_NAMES) or list(blob["pair_names"]) != list(
+            PAIR_NAMES
+        ):
+            raise InvalidInput(
+                f"weights: {path} was trained on other features; retrain with `laqa train-l2m`",
+                details={"field": "weights"},
+            )
+        est = cls(**blob["params"])
+        for name, t in blob["scalers"].items():
+            setattr(est, name + "_", t.numpy().astype(np.float32))
+        est.state_ = dict(blob["state_dict"])
+        est.n_train_ = int(blob["n_train"])
+        est.loss_curve_ = list(blob.get("loss_curve", []))
+        est._export()
+        return est
+
+
+def refine(instance: Instance, dec: Decision, order: np.ndarray, members: int) -> Decision:
+    """Drop-one and refill: re-walk ``order`` without each of the first ``members`` UAVs that
+    ``dec`` admitted, keep the best feasible set (ties keep ``dec``)."""
+    w = instance.weights
+    walk = [int(i) for i in order if w[i] > 0]
+    admitted = [i for i in walk if dec.selected[i]][:members]
+    best_sel, best_p, best_val, dropped = dec.selected, dec.power_w, dec.objective, None
+    for r in admitted:
+        sel, p = greedy_admit(instance, [i for i in walk if i != r])
+        val = float(w[sel].sum())
+        if val > best_val * (1 + 1e-12):
+            best_sel, best_p, best_val, dropped = sel, p, val, r
+    if dropped is None:
+        return dec
+    diag = {**dec.diagnostics, "refined_without": instance.ids[dropped]}
+    return make_decision(instance, best_sel, best_p, x=dec.x, diagnostics=diag)
+
+
+def _moments(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    std = a.std(axis=0)
+    return a.mean(axis=0).astype(np.float32), np.where(std > 1e-6, std, 1.0).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=1)
+def shipped_model() -> SetL2MSolver:
+    """The shipped set-L2M weights, loaded once on first use."""
+    return SetL2MSolver.load(SHIPPED_WEIGHTS)
+
+
+@register
+class SetL2M(Solver):
+    """Permutation-invariant L2M, any K; always feasible (exact-test decoder)."""
+
+    name = "l2m_set"
+    summary = "Set-encoder L2M (pairwise-interference attention), trained on mixed families."
+    Options = SetL2MOptions
+    capabilities = Capabilities(learned=True)
+
+    def prepare(self) -> None:
+        shipped_model()  # weights (and torch) load once, outside solve_time_s
+
+    def solve(self, problem: Instance, options: SetL2MOptions) -> Decision:
+        return shipped_model().predict(problem, options.decoder, options.refine_members)

@@ -1,0 +1,81 @@
+"""Set-L2M (``l2m_set``): permutation invariance, torch/NumPy parity, reproducible training,
+feasibility of every decision at any K, and the weights file's checks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from services.allocation.families import make_instance
+from services.allocation.feasibility import is_feasible
+from services.allocation.learned.features import N_FEATURES
+from services.allocation.learned.instances import mixture_instances
+from services.allocation.learned.l2m import SHIPPED_WEIGHTS as PAPER_WEIGHTS
+from services.allocation.learned.set_l2m import (
+    N_PAIR,
+    SetL2MSolver,
+    build_network,
+    node_features,
+    pair_features,
+    shipped_model,
+)
+from services.allocation.solvers import solve
+from services.errors import InvalidInput
+
+
+@pytest.fixture(scope="module")
+def tiny() -> SetL2MSolver:
+    """A model fitted in well under a second: 2 epochs on 16 exactly labelled instances."""
+    insts = mixture_instances(11, (5, 7), 8)
+    labels = [solve(i, "exact").selected for i in insts]
+    return SetL2MSolver(dim=8, layers=1, epochs=2, seed=4).fit(insts, labels)
+
+
+def test_numpy_forward_matches_torch(tiny: SetL2MSolver) -> None:
+    inst = mixture_instances(12, (9,), 1)[0]
+    x, e = tiny._scaled(node_features(inst), pair_features(inst))
+    net = build_network(N_FEATURES, N_PAIR, tiny.dim, tiny.layers)
+    net.load_state_dict(tiny.state_)
+    with torch.no_grad():
+        ref = net(torch.from_numpy(x[None]), torch.from_numpy(e[None]), torch.ones(1, 9).bool())
+    logits = np.log(1 / tiny.predict_proba(inst) - 1) * -1
+    np.testing.assert_allclose(logits, ref.numpy()[0], atol=1e-4)
+
+
+def test_training_is_reproducible(tiny: SetL2MSolver) -> None:
+    insts = mixture_instances(11, (5, 7), 8)
+    labels = [solve(i, "exact").selected for i in insts]
+    again = SetL2MSolver(dim=8, layers=1, epochs=2, seed=4).fit(insts, labels)
+    for name, t in tiny.state_.items():
+        assert torch.equal(t, again.state_[name]), name
+
+
+def test_shipped_model_is_permutation_equivariant() -> None:
+    model = shipped_model()
+    inst = make_instance("clustered", 0.3, "uniform", 12, np.random.default_rng(5))
+    perm = np.random.default_rng(6).permutation(inst.k)
+    per_uav = {f: getattr(inst, f)[perm] for f in ("qom", "eta", "payload_bits", "pilot_bits")}
+    shuffled = dataclasses.replace(
+        inst, ids=tuple(inst.ids[i] for i in perm), gains=inst.gains[np.ix_(perm, perm)], **per_uav
+    )
+    np.testing.assert_allclose(model.predict_proba(shuffled), model.predict_proba(inst)[perm])
+
+
+@pytest.mark.parametrize("k", [1, 10, 60])
+@pytest.mark.parametrize("geometry", ["strong_one", "clustered"])
+def test_every_decision_passes_the_exact_test(k: int, geometry: str) -> None:
+    rng = np.random.default_rng([k, len(geometry)])
+    for deadline in (600.0, 60.0):
+        inst = make_instance(geometry, "tight", "uniform", k, rng, deadline_s=deadline)
+        dec = solve(inst, "l2m_set")
+        assert dec.feasible and dec.solver == "l2m_set"
+        assert is_feasible(inst, dec.selected)
+
+
+def test_load_refuses_the_paper_l2m_file() -> None:
+    with pytest.raises(InvalidInput, match="not a set-L2M weights file") as err:
+        SetL2MSolver.load(PAPER_WEIGHTS)
+    assert err.value.details["field"] == "weights"
