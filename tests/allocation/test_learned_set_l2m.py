@@ -79,3 +79,20 @@ def test_load_refuses_the_paper_l2m_file() -> None:
     with pytest.raises(InvalidInput, match="not a set-L2M weights file") as err:
         SetL2MSolver.load(PAPER_WEIGHTS)
     assert err.value.details["field"] == "weights"
+
+
+def test_refine_never_loses_to_the_plain_decoder_and_matches_l2m_decode() -> None:
+    from services.allocation.learned.l2m import decode, decoder_orders
+    from services.allocation.learned.set_l2m import decode_walks
+
+    model = shipped_model()
+    rng = np.random.default_rng(8)
+    for _ in range(6):
+        inst = make_instance("clustered", "loose", "uniform", 12, rng, deadline_s=60.0)
+        proba = model.predict_proba(inst)
+        orders = decoder_orders(proba, inst.weights, "best")
+        plain = decode(inst, proba, orders=orders)
+        sel0, _, _ = decode_walks(inst, orders, 0)
+        np.testing.assert_array_equal(sel0, plain.selected)
+        refined = solve(inst, "l2m_set", decoder="refine", refine_members=12)
+        assert refined.feasible and refined.objective >= plain.objective

@@ -74,34 +74,54 @@ def check_size(instance: Instance, k_max: int, solver: str) -> None:
         )
 
 
-def greedy_admit(instance: Instance, order: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+def admission_system(instance: Instance) -> tuple:
+    """(A = I − D F, b = D σ², single-user powers as a list, P_max and P_sum with tolerance)."""
+    gains = instance.gains
+    d = instance.gamma / np.diag(gains)
+    a_full = -d[:, None] * gains
+    a_full[np.diag_indices(instance.k)] = 1.0
+    b_full = d * instance.noise_power_w
+    tol = 1 + POWER_RTOL
+    return a_full, b_full, b_full.tolist(), instance.p_max_w * tol, instance.p_sum_w * tol
+
+
+WalkState = tuple[list[int], list[float], float]
+"""(members in admission order, their minimal powers, Σ power) of a greedy walk."""
+
+
+def greedy_admit(
+    instance: Instance,
+    order: Sequence[int],
+    *,
+    start: WalkState | None = None,
+    history: list[tuple[int, WalkState]] | None = None,
+    system: tuple | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Walk ``order`` and keep each UAV whose addition leaves the set feasible (exact test).
 
     Same test as ``feasibility.min_power`` (minimal powers from (I − D F) p = D σ² 1, positive and
     within P_max and P_sum), with the K × K system built once, so one admission costs one small
     dense solve instead of rebuilding the instance's arrays: about 10× faster at K = 10, which is
     what keeps L2M under a millisecond. Returns (selected (K,) bool, minimal power_w (K,)).
+    ``start`` resumes from a feasible state; ``history`` receives (position in ``order``, state
+    just before) for every admission, so a caller can re-walk the tail without one member;
+    ``system`` is `admission_system`'s tuple, built once for many walks of one instance.
     """
     k = instance.k
-    gains = instance.gains
-    d = instance.gamma / np.diag(gains)
-    a_full = -d[:, None] * gains
-    a_full[np.diag_indices(k)] = 1.0
-    b_full = d * instance.noise_power_w
-    p_max = instance.p_max_w * (1 + POWER_RTOL)
-    p_sum = instance.p_sum_w * (1 + POWER_RTOL)
-    p_alone = b_full.tolist()
+    a_full, b_full, p_alone, p_max, p_sum = system or admission_system(instance)
     cap = min(p_max, p_sum)
-    members: list[int] = []
-    best: list[float] = []
-    used = 0.0
-    for i in order:
+    members, best, used = (
+        ([], [], 0.0) if start is None else (list(start[0]), list(start[1]), start[2])
+    )
+    for pos, i in enumerate(order):
         i = int(i)
         # Minimal powers only grow when a UAV joins, so the new sum is at least the current sum
         # plus the newcomer's single-user power: a free, exact rejection before any solve.
         if p_alone[i] > cap or used + p_alone[i] > p_sum:
             continue
         if not members:
+            if history is not None:
+                history.append((pos, (members, best, used)))
             members, best, used = [i], [p_alone[i]], p_alone[i]
             continue
         idx = [*members, i]
@@ -111,6 +131,8 @@ def greedy_admit(instance: Instance, order: Sequence[int]) -> tuple[np.ndarray, 
         pl = p.tolist()
         total = sum(pl)
         if min(pl) >= 0.0 and max(pl) <= p_max and total <= p_sum:  # False for NaN too
+            if history is not None:
+                history.append((pos, (members, best, used)))
             members, best, used = idx, pl, total
     selected = np.zeros(k, dtype=bool)
     power_w = np.zeros(k)

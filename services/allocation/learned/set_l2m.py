@@ -17,11 +17,12 @@ a share of its single-user power, when j sends at its own single-user power), th
 j, and ln(1 + a_ij a_ji) with a_ij = γ_i I_ij / H_i (a product ≥ 1 makes the pair infeasible at
 any power).
 
-The decoder is L2M's (`l2m.decode`): admission in predicted order under the exact minimal-power
-test, so every decision is feasible by construction. Its default here, ``refine``, then re-walks
-the winning order once without each of the first few UAVs it admitted (drop-one and refill):
-where interference lets only a few UAVs in, one early wrong pick blocks the rest, and this undoes
-it at a few more exact tests (benchmarks/l2m_families.py reports both decoders).
+The decoder is L2M's (`l2m.decode`, here `decode_walks`): admission in predicted order under the
+exact minimal-power test, so every decision is feasible by construction. Its default here,
+``refine``, then re-walks the winning order without each of the first few UAVs it admitted
+(drop-one and refill): where interference lets only a few UAVs in, one early wrong pick blocks
+the rest, and this undoes it at a few more exact tests (benchmarks/l2m_families.py reports both
+decoders).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import numpy as np
 
 from services.allocation.learned.features import FEATURE_NAMES, N_FEATURES, slot_features
 from services.allocation.learned.l2m import (
-    decode,
+    admission_system,
     decoder_orders,
     greedy_admit,
     instance_arrays,
@@ -324,12 +325,16 @@ class SetL2MSolver:
         if instance.k == 0:
             return make_decision(instance, np.zeros(0, dtype=bool), np.zeros(0))
         proba = self.predict_proba(instance)
-        base = "best" if decoder == "refine" else decoder
-        orders = decoder_orders(proba, instance.weights, base)
-        dec = decode(instance, proba, orders=orders, model="l2m_set", decoder=decoder)
-        if decoder != "refine" or refine_members == 0:
-            return dec
-        return refine(instance, dec, orders[dec.diagnostics["order_used"]], refine_members)
+        orders = decoder_orders(proba, instance.weights, "best" if decoder == "refine" else decoder)
+        members = refine_members if decoder == "refine" else 0
+        sel, power, diag = decode_walks(instance, orders, members)
+        return make_decision(
+            instance,
+            sel,
+            power,
+            x=proba,
+            diagnostics={"model": "l2m_set", "decoder": decoder, **diag},
+        )
 
     # --- persistence ----------------------------------------------------------------------
     def save(self, path: str | Path, *, card: dict[str, Any] | None = None) -> Path:
@@ -379,22 +384,34 @@ class SetL2MSolver:
         return est
 
 
-def refine(instance: Instance, dec: Decision, order: np.ndarray, members: int) -> Decision:
-    """Drop-one and refill: re-walk ``order`` without each of the first ``members`` UAVs that
-    ``dec`` admitted, keep the best feasible set (ties keep ``dec``)."""
+def decode_walks(
+    instance: Instance, orders: Sequence[np.ndarray], members: int
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """L2M's decoder (`l2m.decode`: the best exact-test walk over ``orders``), then drop-one
+    and refill: the winning walk re-walked without each of its first ``members`` admitted UAVs.
+
+    The walk without member r agrees with the original up to r, so each re-walk resumes from the
+    state just before r joined (`greedy_admit`'s history). One admission system serves all walks.
+    Returns (selected, minimal powers, diagnostics: order_used and refined_without).
+    """
     w = instance.weights
-    walk = [int(i) for i in order if w[i] > 0]
-    admitted = [i for i in walk if dec.selected[i]][:members]
-    best_sel, best_p, best_val, dropped = dec.selected, dec.power_w, dec.objective, None
-    for r in admitted:
-        sel, p = greedy_admit(instance, [i for i in walk if i != r])
+    system = admission_system(instance)
+    best: tuple = (-1.0,)
+    for n, order in enumerate(orders):
+        walk = [int(i) for i in order if w[i] > 0]  # a zero-weight UAV only adds interference
+        history: list = []
+        sel, p = greedy_admit(instance, walk, history=history, system=system)
         val = float(w[sel].sum())
-        if val > best_val * (1 + 1e-12):
-            best_sel, best_p, best_val, dropped = sel, p, val, r
-    if dropped is None:
-        return dec
-    diag = {**dec.diagnostics, "refined_without": instance.ids[dropped]}
-    return make_decision(instance, best_sel, best_p, x=dec.x, diagnostics=diag)
+        if val > best[0]:
+            best = (val, sel, p, walk, history, n)
+    val, sel, p, walk, history, n = best
+    diag: dict[str, Any] = {"order_used": n}
+    for pos, state in history[:members]:
+        s2, p2 = greedy_admit(instance, walk[pos + 1 :], start=state, system=system)
+        v2 = float(w[s2].sum())
+        if v2 > val * (1 + 1e-12):
+            val, sel, p, diag["refined_without"] = v2, s2, p2, instance.ids[walk[pos]]
+    return sel, p, diag
 
 
 def _moments(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
