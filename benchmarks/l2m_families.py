@@ -8,11 +8,13 @@ deadline (60 s, outside the training range: interference-limited). ``seen`` rows
 families on fresh seeds, for contrast. The paper's L2M (``l2m``) and the constructive greedy of
 issue 21 run on the same instances.
 
-Rules fixed before the run: seed block ``--seed`` (default 7000; development used 6000), every
-family, every instance with a positive optimum, no retries. Ratios are objective / optimum;
-± is a 95 % normal interval over instances.
+Rules fixed before the run: seed block ``--seed`` (default 8000), every family, every instance
+with a positive optimum, no retries. Development used block 6000; block 7000 was the
+confirmatory run of the first decoder (one drop-one pass over 3 members, kept as a row), and
+8000 that of the shipped one (3 passes over every member), chosen on block 6000 after it.
+Ratios are objective / optimum; ± is a 95 % normal interval over instances.
 
-Run: ``python benchmarks/l2m_families.py [--ks 10 14] [--n 20] [--seed 7000]``.
+Run: ``python benchmarks/l2m_families.py [--ks 10 14] [--n 20] [--seed 8000]``.
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ SEEN: dict[str, Builder] = {
 }
 SOLVERS: dict[str, tuple[str, dict]] = {
     "l2m_set": ("l2m_set", {}),
+    "l2m_set, 1 drop-one pass of 3": ("l2m_set", {"refine_members": 3, "refine_passes": 1}),
     "l2m_set, decoder best": ("l2m_set", {"decoder": "best"}),
     "l2m (paper)": ("l2m", {}),
     "greedy": (
@@ -126,7 +129,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ks", type=int, nargs="+", default=[10, 14])
     ap.add_argument("--n", type=int, default=20, help="Instances per family and K.")
-    ap.add_argument("--seed", type=int, default=7000)
+    ap.add_argument("--seed", type=int, default=8000)
     ap.add_argument("--out", type=Path, default=RESULTS / "l2m_families.md")
     args = ap.parse_args()
     load0 = " ".join(f"{v:.1f}" for v in os.getloadavg())

@@ -146,10 +146,13 @@ class SetL2MOptions(SolverOptions):
     decoder: Literal["refine", "best", "expected", "proba"] = Field(
         default="refine",
         description="Admission order(s): 'best' of p·w and p orders; 'refine' also re-walks "
-        "that order without each of the first members it admitted (drop-one and refill).",
+        "that order without each member it admitted (drop-one and refill).",
     )
     refine_members: int = Field(
-        default=3, ge=0, le=16, description="How many first-admitted members 'refine' drops."
+        default=16, ge=0, le=64, description="How many first-admitted members 'refine' drops."
+    )
+    refine_passes: int = Field(
+        default=3, ge=1, le=16, description="Rounds of drop-one and refill (each from the last)."
     )
 
 

@@ -286,8 +286,8 @@ class AllocateRequest(BaseModel):
         default=None,
         description=(
             "Predicted per-snapshot gains over the upload window: MemCen's set (solvers auto, "
-            "pso, exact, l2m, dqn, relax_round, waterfilling, tradeoff) is checked on it and "
-            "trimmed to what finishes by the deadline; `channel` then holds the statistics."
+            "pso, exact, l2m, l2m_set, dqn, relax_round, waterfilling, tradeoff) is checked on it "
+            "and trimmed to what finishes by the deadline; `channel` then holds the statistics."
         ),
     )
 

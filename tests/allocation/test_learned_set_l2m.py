@@ -96,3 +96,12 @@ def test_refine_never_loses_to_the_plain_decoder_and_matches_l2m_decode() -> Non
         np.testing.assert_array_equal(sel0, plain.selected)
         refined = solve(inst, "l2m_set", decoder="refine", refine_members=12)
         assert refined.feasible and refined.objective >= plain.objective
+
+
+def test_refine_options_are_validated_and_bounded() -> None:
+    inst = make_instance("town04", "tight", "uniform", 6, np.random.default_rng(9))
+    with pytest.raises(InvalidInput) as err:
+        solve(inst, "l2m_set", refine_passes=0)
+    assert "refine_passes" in str(err.value.message)
+    one = solve(inst, "l2m_set", refine_members=0)
+    assert one.feasible and "refined_without" in one.diagnostics

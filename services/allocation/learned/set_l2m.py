@@ -19,9 +19,9 @@ any power).
 
 The decoder is L2M's (`l2m.decode`, here `decode_walks`): admission in predicted order under the
 exact minimal-power test, so every decision is feasible by construction. Its default here,
-``refine``, then re-walks the winning order without each of the first few UAVs it admitted
-(drop-one and refill): where interference lets only a few UAVs in, one early wrong pick blocks
-the rest, and this undoes it at a few more exact tests (benchmarks/l2m_families.py reports both
+``refine``, then re-walks the winning order without each UAV it admitted (drop-one and refill,
+up to 3 rounds): where interference lets only a few UAVs in, one early wrong pick blocks the
+rest, and this undoes it at a few more exact tests (benchmarks/l2m_families.py reports both
 decoders).
 """
 
@@ -318,7 +318,11 @@ class SetL2MSolver:
             return 1.0 / (1.0 + np.exp(-logits))
 
     def predict(
-        self, instance: Instance, decoder: str | None = None, refine_members: int = 3
+        self,
+        instance: Instance,
+        decoder: str | None = None,
+        refine_members: int = 16,
+        refine_passes: int = 3,
     ) -> Decision:
         """A feasible decision: the exact-test decoder over the predicted probabilities."""
         decoder = decoder or self.decoder
@@ -327,7 +331,7 @@ class SetL2MSolver:
         proba = self.predict_proba(instance)
         orders = decoder_orders(proba, instance.weights, "best" if decoder == "refine" else decoder)
         members = refine_members if decoder == "refine" else 0
-        sel, power, diag = decode_walks(instance, orders, members)
+        sel, power, diag = decode_walks(instance, orders, members, refine_passes)
         return make_decision(
             instance,
             sel,
@@ -385,32 +389,51 @@ class SetL2MSolver:
 
 
 def decode_walks(
-    instance: Instance, orders: Sequence[np.ndarray], members: int
+    instance: Instance, orders: Sequence[np.ndarray], members: int, passes: int = 1
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """L2M's decoder (`l2m.decode`: the best exact-test walk over ``orders``), then drop-one
-    and refill: the winning walk re-walked without each of its first ``members`` admitted UAVs.
+    """L2M's decoder (`l2m.decode`: the best exact-test walk over ``orders``), then up to
+    ``passes`` rounds of drop-one and refill: the winning walk re-walked without each of its
+    first ``members`` admitted UAVs, the best improvement kept, and again from there.
 
     The walk without member r agrees with the original up to r, so each re-walk resumes from the
     state just before r joined (`greedy_admit`'s history). One admission system serves all walks.
-    Returns (selected, minimal powers, diagnostics: order_used and refined_without).
+    Returns (selected, minimal powers, diagnostics: order_used and the UAVs refined_without).
     """
     w = instance.weights
     system = admission_system(instance)
     best: tuple = (-1.0,)
+    walks: list[list[int]] = []
     for n, order in enumerate(orders):
         walk = [int(i) for i in order if w[i] > 0]  # a zero-weight UAV only adds interference
+        if walk in walks:  # the same walk admits the same set
+            continue
+        walks.append(walk)
         history: list = []
         sel, p = greedy_admit(instance, walk, history=history, system=system)
         val = float(w[sel].sum())
         if val > best[0]:
             best = (val, sel, p, walk, history, n)
     val, sel, p, walk, history, n = best
-    diag: dict[str, Any] = {"order_used": n}
-    for pos, state in history[:members]:
-        s2, p2 = greedy_admit(instance, walk[pos + 1 :], start=state, system=system)
-        v2 = float(w[s2].sum())
-        if v2 > val * (1 + 1e-12):
-            val, sel, p, diag["refined_without"] = v2, s2, p2, instance.ids[walk[pos]]
+    diag: dict[str, Any] = {"order_used": n, "refined_without": []}
+    for _ in range(passes):
+        # Dropping a member that no rejected UAV follows gives the same set without it (a
+        # subset of a feasible set is feasible), so only members before the last rejection count.
+        admitted = {pos for pos, _ in history}
+        last_reject = max((q for q in range(len(walk)) if q not in admitted), default=-1)
+        found = None
+        for pos, state in [h for h in history[:members] if h[0] < last_reject]:
+            h2: list = []
+            s2, p2 = greedy_admit(instance, walk[pos + 1 :], start=state, system=system, history=h2)
+            v2 = float(w[s2].sum())
+            if v2 > val * (1 + 1e-12):
+                val, sel, p = v2, s2, p2
+                found = (pos, h2)
+        if found is None:
+            break
+        pos, h2 = found
+        diag["refined_without"].append(instance.ids[walk[pos]])
+        history = [h for h in history if h[0] < pos] + [(pos + q, st) for q, st in h2]
+        walk = walk[:pos] + walk[pos + 1 :]
     return sel, p, diag
 
 
@@ -438,4 +461,6 @@ class SetL2M(Solver):
         shipped_model()  # weights (and torch) load once, outside solve_time_s
 
     def solve(self, problem: Instance, options: SetL2MOptions) -> Decision:
-        return shipped_model().predict(problem, options.decoder, options.refine_members)
+        return shipped_model().predict(
+            problem, options.decoder, options.refine_members, options.refine_passes
+        )
