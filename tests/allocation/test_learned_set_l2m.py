@@ -105,3 +105,12 @@ def test_refine_options_are_validated_and_bounded() -> None:
     assert "refine_passes" in str(err.value.message)
     one = solve(inst, "l2m_set", refine_members=0)
     assert one.feasible and "refined_without" in one.diagnostics
+
+
+def test_fleets_past_its_cap_are_a_422_naming_uavs() -> None:
+    from services.allocation.learned.set_l2m import MAX_K
+
+    inst = make_instance("town04", "tight", "uniform", MAX_K + 1, np.random.default_rng(10))
+    with pytest.raises(InvalidInput) as err:
+        solve(inst, "l2m_set")
+    assert err.value.details["field"] == "uavs"

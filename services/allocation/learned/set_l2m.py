@@ -51,6 +51,7 @@ from services.errors import InvalidInput
 FORMAT = "laqa-l2m-set"
 FORMAT_VERSION = 1
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "l2m_set.pt"
+MAX_K = 200
 PAIR_NAMES = ("extra_power_in", "extra_power_out", "mutual_coupling")
 N_PAIR = len(PAIR_NAMES)
 _PAIR_CLIP = 20.0
@@ -450,12 +451,16 @@ def shipped_model() -> SetL2MSolver:
 
 @register
 class SetL2M(Solver):
-    """Permutation-invariant L2M, any K; always feasible (exact-test decoder)."""
+    """Permutation-invariant L2M, K ≤ 200; always feasible (exact-test decoder).
+
+    Why the cap: the network serves any K, but the decoder's exact walks grow about as K·m³
+    (1.1 s at K = 200 on a tight budget, load ~20); `auto` is the solver for fleets.
+    """
 
     name = "l2m_set"
     summary = "Set-encoder L2M (pairwise-interference attention), trained on mixed families."
     Options = SetL2MOptions
-    capabilities = Capabilities(learned=True)
+    capabilities = Capabilities(max_k=MAX_K, learned=True)
 
     def prepare(self) -> None:
         shipped_model()  # weights (and torch) load once, outside solve_time_s
