@@ -18,8 +18,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from services.config import Settings
+from services.db.models import Frame, Memory
 
 
 @dataclass(frozen=True)
@@ -80,3 +86,84 @@ class Precomputed:
         if not texts:
             return np.zeros((0, self.dim), dtype=np.float32)
         return np.stack([self.by_caption[t] for t in texts])
+
+
+def keyframe_policy(settings: Settings) -> KeyframePolicy:
+    """The policy of ``settings`` (degrees turned to radians)."""
+    return KeyframePolicy(
+        max_move_m=settings.keyframe_max_move_m,
+        max_turn_rad=np.radians(settings.keyframe_max_turn_deg),
+        min_similarity=settings.keyframe_min_similarity,
+        max_span_s=settings.keyframe_max_span_s,
+    )
+
+
+def fold_observations(
+    session: Session,
+    policy: KeyframePolicy,
+    embedder: Any,
+    ready: list[Frame],
+    global_round: dict[int, int],
+    pilot_round: dict[int, int],
+) -> tuple[list[Frame], set[int], list[Frame], Precomputed]:
+    """Apply the keyframe policy to the global-memory frames of ``ready``.
+
+    Each UAV's frames (per round, in time order) are compared with its current keyframe: the
+    latest stored one of the round, then each frame kept here. Returns the frames still to
+    write (keyframes, with any earlier keyframe whose interval grew appended), the folded
+    frame ids, those earlier keyframes, and an encoder holding every caption's vector (each
+    caption embedded once; the cache serves repeats).
+    """
+    texts = sorted({f.caption or "" for f in ready})
+    by_caption = dict(zip(texts, unit(embedder.encode(texts)), strict=True))
+    groups: dict[tuple[str, int], list[Frame]] = {}
+    for f in ready:
+        f.keyframe_id = None
+        if f.id in global_round and f.id not in pilot_round:  # pilots are exam items: kept
+            groups.setdefault((f.uav_id, global_round[f.id]), []).append(f)
+    folded: set[int] = set()
+    regrown: dict[int, Frame] = {}
+    for (uav_id, round_no), group in groups.items():
+        group.sort(key=lambda f: (f.time, f.index))
+        key = _current_keyframe(session, uav_id=uav_id, round_no=round_no, until=group[0].time)
+        key_vec = None
+        if key is not None:
+            caption = key.caption or ""
+            if caption not in by_caption:
+                by_caption[caption] = unit(embedder.encode([caption]))[0]
+            key_vec = by_caption[caption]
+        for f in group:
+            vec = by_caption[f.caption or ""]
+            has_observations = f.time_end is not None  # a keyframe retried: it stays one
+            if (
+                key is not None
+                and not has_observations
+                and policy.folds(key.pose, key.time, key_vec, f.pose, f.time, vec)
+            ):
+                f.keyframe_id = key.id
+                key.time_end = max(key.time_end or key.time, f.time)
+                folded.add(f.id)
+                if key.status == "stored":
+                    regrown[key.id] = key
+            else:
+                key, key_vec = f, vec
+    write = [f for f in ready if f.id not in folded] + list(regrown.values())
+    return write, folded, list(regrown.values()), Precomputed(by_caption, embedder.dim)
+
+
+def _current_keyframe(
+    session: Session, *, uav_id: str, round_no: int, until: float
+) -> Frame | None:
+    """The UAV's latest stored keyframe of ``round_no`` taken at or before ``until``."""
+    return session.scalars(
+        select(Frame)
+        .join(Memory, Memory.frame_id == Frame.id)
+        .where(
+            Frame.uav_id == uav_id,
+            Memory.round_id == round_no,
+            Frame.status == "stored",
+            Frame.time <= until,
+        )
+        .order_by(Frame.time.desc(), Frame.id.desc())
+        .limit(1)
+    ).first()

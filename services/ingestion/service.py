@@ -33,7 +33,7 @@ from services.config import Settings
 from services.db.models import Frame, Memory, Pilot, Uav
 from services.errors import AppError, Conflict, InvalidInput, NotFound, PayloadTooLarge
 from services.ingestion.images import check_image
-from services.ingestion.keyframes import KeyframePolicy, Precomputed, unit
+from services.ingestion.keyframes import fold_observations, keyframe_policy
 from services.ingestion.pipeline import budget_for, write_vectors
 from services.ingestion.schemas import FrameMeta, UavCreate
 from services.memory.schemas import MAX_CAPTION_BYTES, MemoryFilter, MemoryHit, MemoryRecord
@@ -459,8 +459,9 @@ def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> 
     embedder: Any = ctx.embedder
     if ready and _keyframes_on(ctx):
         try:
-            ready, folded, regrown, embedder = _fold_observations(
-                session, ctx, ready, global_round, pilot_round
+            policy = keyframe_policy(ctx.settings)
+            ready, folded, regrown, embedder = fold_observations(
+                session, policy, ctx.embedder, ready, global_round, pilot_round
             )
         except Exception as exc:  # noqa: BLE001 - the embedder failed: retried later
             msg = f"embedding: {type(exc).__name__}: {exc}"
@@ -532,86 +533,6 @@ def _record(frame: Frame, round_no: int, vec: np.ndarray) -> MemoryRecord:
 
 def _keyframes_on(ctx: IngestContext) -> bool:
     return ctx.settings.keyframe_policy if ctx.keyframes is None else ctx.keyframes
-
-
-def keyframe_policy(settings: Settings) -> KeyframePolicy:
-    return KeyframePolicy(
-        max_move_m=settings.keyframe_max_move_m,
-        max_turn_rad=np.radians(settings.keyframe_max_turn_deg),
-        min_similarity=settings.keyframe_min_similarity,
-        max_span_s=settings.keyframe_max_span_s,
-    )
-
-
-def _fold_observations(
-    session: Session,
-    ctx: IngestContext,
-    ready: list[Frame],
-    global_round: dict[int, int],
-    pilot_round: dict[int, int],
-) -> tuple[list[Frame], set[int], list[Frame], Encoder]:
-    """Apply the keyframe policy to the global-memory frames of ``ready``.
-
-    Each UAV's frames (per round, in time order) are compared with its current keyframe: the
-    latest stored one of the round, then each frame kept here. Returns the frames still to
-    write (keyframes, with any earlier keyframe whose interval grew appended), the folded
-    frame ids, those earlier keyframes, and an encoder holding every caption's vector (each
-    caption embedded once; the cache serves repeats).
-    """
-    policy = keyframe_policy(ctx.settings)
-    texts = sorted({f.caption or "" for f in ready})
-    by_caption = dict(zip(texts, unit(ctx.embedder.encode(texts)), strict=True))
-    groups: dict[tuple[str, int], list[Frame]] = {}
-    for f in ready:
-        f.keyframe_id = None
-        if f.id in global_round and f.id not in pilot_round:  # pilots are exam items: kept
-            groups.setdefault((f.uav_id, global_round[f.id]), []).append(f)
-    folded: set[int] = set()
-    regrown: dict[int, Frame] = {}
-    for (uav_id, round_no), group in groups.items():
-        group.sort(key=lambda f: (f.time, f.index))
-        key = _current_keyframe(session, uav_id=uav_id, round_no=round_no, until=group[0].time)
-        key_vec = None
-        if key is not None:
-            caption = key.caption or ""
-            if caption not in by_caption:
-                by_caption[caption] = unit(ctx.embedder.encode([caption]))[0]
-            key_vec = by_caption[caption]
-        for f in group:
-            vec = by_caption[f.caption or ""]
-            has_observations = f.time_end is not None  # a keyframe retried: it stays one
-            if (
-                key is not None
-                and not has_observations
-                and policy.folds(key.pose, key.time, key_vec, f.pose, f.time, vec)
-            ):
-                f.keyframe_id = key.id
-                key.time_end = max(key.time_end or key.time, f.time)
-                folded.add(f.id)
-                if key.status == "stored":
-                    regrown[key.id] = key
-            else:
-                key, key_vec = f, vec
-    write = [f for f in ready if f.id not in folded] + list(regrown.values())
-    return write, folded, list(regrown.values()), Precomputed(by_caption, ctx.embedder.dim)
-
-
-def _current_keyframe(
-    session: Session, *, uav_id: str, round_no: int, until: float
-) -> Frame | None:
-    """The UAV's latest stored keyframe of ``round_no`` taken at or before ``until``."""
-    return session.scalars(
-        select(Frame)
-        .join(Memory, Memory.frame_id == Frame.id)
-        .where(
-            Frame.uav_id == uav_id,
-            Memory.round_id == round_no,
-            Frame.status == "stored",
-            Frame.time <= until,
-        )
-        .order_by(Frame.time.desc(), Frame.id.desc())
-        .limit(1)
-    ).first()
 
 
 def retry_pending(

@@ -12,14 +12,20 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 from pymilvus import DataType, MilvusClient, MilvusException
 
-from services.errors import AppError, BackendUnavailable, Conflict, InvalidInput
+from services.errors import BackendUnavailable, Conflict, InvalidInput
+from services.memory.partitions import (  # noqa: F401 - re-exported for callers and tests
+    PARTITION_PREFIX,
+    RoundPartitions,
+    partition_name,
+    partition_round,
+)
 from services.memory.retrying import ConnectionLost, milvus_retrying, translate_error
+from services.memory.rows import Layout, gap, hit, output_fields, record, to_row, vector
 from services.memory.schemas import (
     MAX_CAPTION_BYTES,
     MAX_UAV_ID_CHARS,
@@ -43,30 +49,6 @@ ALL = "id >= -9223372036854775807"  # Milvus wants a filter or a limit on a quer
 #: Scalar fields with an INVERTED index in collections made since issue #23 (the only scalar
 #: index type Milvus Lite 3.2 implements; standalone Milvus builds the same).
 INDEXED_SCALARS = ("uav_id", "round", "time", "time_end")
-PARTITION_PREFIX = "r"  # one partition per round: "r0", "r1", ...
-
-
-@dataclass(frozen=True)
-class Layout:
-    """What a collection holds beyond the oldest schema (Milvus Lite cannot add fields).
-
-    ``detections``: the JSON field of detector output. ``rounds``: the issue #23 layout, one
-    partition per round (a round-filtered search reads only its partitions), scalar indexes on
-    :data:`INDEXED_SCALARS`, and a ``time_end`` field (keyframe intervals).
-    """
-
-    detections: bool
-    rounds: bool
-
-
-def partition_name(round_no: int) -> str:
-    return f"{PARTITION_PREFIX}{int(round_no)}"
-
-
-def partition_round(name: str) -> int | None:
-    """The round of a per-round partition name (None for ``_default`` and foreign names)."""
-    rest = name[len(PARTITION_PREFIX) :]
-    return int(rest) if name.startswith(PARTITION_PREFIX) and rest.isdigit() else None
 
 
 class MemoryStore:
@@ -98,7 +80,7 @@ class MemoryStore:
         self.retry_s = retry_s
         self.timeout_s = timeout_s
         self._layouts: dict[str, Layout] = {}  # collection name -> its fields / partitions
-        self._partitions: dict[str, set[str]] = {}  # partitions known to exist, per name
+        self._parts = RoundPartitions(client, self._call, batch=UPSERT_BATCH, timeout_s=timeout_s)
 
     # --- names and schema ------------------------------------------------------------------
     def name(self, collection: Collection) -> str:
@@ -176,13 +158,7 @@ class MemoryStore:
         return self._layout(name).detections
 
     def _output_fields(self, name: str, *, with_id: bool = True) -> list[str]:
-        fields = [f for f in SCALAR_FIELDS if with_id or f != "id"]
-        layout = self._layout(name)
-        if layout.detections:
-            fields.append("detections")
-        if layout.rounds:
-            fields.append("time_end")
-        return fields
+        return output_fields(self._layout(name), with_id=with_id)
 
     def _expr(self, name: str, filters: MemoryFilter | None) -> str:
         """``filters`` as an expression for this collection (intervals where it has them)."""
@@ -211,7 +187,7 @@ class MemoryStore:
             if self._call(self.client.has_collection, name):
                 self._call(self.client.drop_collection, name)
             self._layouts.pop(name, None)
-            self._partitions.pop(name, None)
+            self._parts.forget(name)
 
     # --- writes ----------------------------------------------------------------------------
     def upsert(
@@ -227,20 +203,11 @@ class MemoryStore:
         rows: dict[int, dict[str, Any]] = {}
         layout = self._layout(name)
         for i, rec in enumerate(records):
-            row = self._row(rec, i)
-            if layout.detections:
-                row["detections"] = _detections(rec.detections, f"records[{i}].detections")
-            if layout.rounds:
-                end = row["time"] if rec.time_end is None else rec.time_end
-                row["time_end"] = finite_value(end, f"records[{i}].time_end")
-                if row["time_end"] < row["time"]:
-                    raise InvalidInput(
-                        f"records[{i}].time_end is before its time", details={"field": "time_end"}
-                    )
+            row = to_row(rec, i, self.dim, layout)
             rows[row["id"]] = row
         batch = list(rows.values())
         if layout.rounds:
-            self._write_by_round(name, batch)
+            self._parts.write(name, batch)
         else:
             for start in range(0, len(batch), UPSERT_BATCH):
                 self._call(self.client.upsert, name, batch[start : start + UPSERT_BATCH])
@@ -251,57 +218,12 @@ class MemoryStore:
             self._call(self.client.flush, name)
         return len(batch)
 
-    def _write_by_round(self, name: str, batch: list[dict[str, Any]]) -> None:
-        """Upsert rows into their round's partition; a row whose round changed leaves the old one.
-
-        An upsert only overwrites within the partition it names, so a frame that moves round
-        (a candidate re-sent in a later pilot round) is deleted first, else a search of the
-        old round's partition alone would still see it there. Costs one primary-key lookup
-        per batch.
-        """
-        by_round: dict[int, list[dict[str, Any]]] = {}
-        for row in batch:
-            by_round.setdefault(row["round"], []).append(row)
-        for start in range(0, len(batch), UPSERT_BATCH):
-            ids = [r["id"] for r in batch[start : start + UPSERT_BATCH]]
-            new_round = {r["id"]: r["round"] for r in batch[start : start + UPSERT_BATCH]}
-            old = self._call(self.client.get, name, ids=ids, output_fields=["round"])
-            moved = [int(r["id"]) for r in old if int(r["round"]) != new_round[int(r["id"])]]
-            if moved:
-                self._call(self.client.delete, name, ids=moved)
-                # Sealed at once: Milvus Lite forgets an unsealed delete when the same key is
-                # inserted again, and the old partition would show the row again.
-                self._call(self.client.flush, name)
-        for round_no, rows in sorted(by_round.items()):
-            part = self._ensure_partition(name, round_no)
-            for start in range(0, len(rows), UPSERT_BATCH):
-                self._call(
-                    self.client.upsert,
-                    name,
-                    rows[start : start + UPSERT_BATCH],
-                    partition_name=part,
-                )
-
-    def _ensure_partition(self, name: str, round_no: int) -> str:
-        part = partition_name(round_no)
-        known = self._partitions.setdefault(name, set())
-        if part not in known:
-            if not self._call(self.client.has_partition, name, part):
-                try:
-                    self._call(self.client.create_partition, name, part)
-                except AppError:  # created by another process in between?
-                    if not self._call(self.client.has_partition, name, part):
-                        raise
-            known.add(part)
-        return part
-
     def rounds(self, collection: Collection) -> list[int]:
         """The rounds that have a partition in ``collection`` (empty for an old layout)."""
         name = self.name(collection)
         if not self._layout(name).rounds:
             return []
-        parts = self._call(self.client.list_partitions, name)
-        return sorted(r for p in parts if (r := partition_round(p)) is not None)
+        return self._parts.rounds(name)
 
     def drop_rounds(self, collection: Collection, rounds: Sequence[int]) -> int:
         """Remove every row of ``rounds``: their partitions are dropped (no per-row tombstones,
@@ -314,21 +236,7 @@ class MemoryStore:
         if not self._layout(name).rounds:
             self._call(self.client.delete, name, filter=MemoryFilter(rounds=rounds).to_expr())
             return len(rounds)
-        have = set(self.rounds(collection))
-        done = 0
-        for r in rounds:
-            if r not in have:
-                continue
-            part = partition_name(r)
-            try:  # standalone Milvus drops only a released partition; Lite cannot release one
-                self.client.release_partitions(name, [part], timeout=self.timeout_s)
-            except Exception as exc:  # noqa: BLE001 - the drop below reports a real failure
-                log.debug("releasing %s/%s: %s", name, part, exc)
-            self._call(self.client.drop_partition, name, part)
-            self._partitions.get(name, set()).discard(part)
-            done += 1
-        self._call(self.client.load_collection, name)
-        return done
+        return self._parts.drop(name, rounds)
 
     def _partitions_for(self, name: str, filters: MemoryFilter | None) -> list[str] | None:
         """The partitions a filtered read must touch (None: all of them; []: none can match).
@@ -336,76 +244,13 @@ class MemoryStore:
         Asked of Milvus on each round-filtered read: another process may have made a round's
         partition since, and a cached list would silently miss its rows.
         """
-        if filters is None or not self._layout(name).rounds:
+        if not self._layout(name).rounds:
             return None
-        if filters.rounds is None and filters.max_round is None:
-            return None
-        parts = self._call(self.client.list_partitions, name)
-        keep = []
-        for p in parts:
-            r = partition_round(p)
-            if r is None:
-                continue
-            if filters.rounds is not None and r not in filters.rounds:
-                continue
-            if filters.max_round is not None and r > filters.max_round:
-                continue
-            keep.append(p)
-        return keep
+        return self._parts.for_filter(name, filters)
 
     def flush(self, collection: Collection) -> None:
         """Seal the rows written with ``upsert(..., flush=False)``."""
         self._call(self.client.flush, self.name(collection))
-
-    def _row(self, rec: MemoryRecord, i: int) -> dict[str, Any]:
-        where = f"records[{i}]"
-        if isinstance(rec.id, bool) or not isinstance(rec.id, int | np.integer):
-            raise InvalidInput(f"{where}.id must be an integer", details={"field": "id"})
-        uav_id = str(rec.uav_id)
-        if not uav_id or len(uav_id) > MAX_UAV_ID_CHARS:
-            raise InvalidInput(
-                f"{where}.uav_id must have 1..{MAX_UAV_ID_CHARS} characters",
-                details={"field": "uav_id"},
-            )
-        caption = str(rec.caption)
-        if len(caption.encode("utf-8")) > MAX_CAPTION_BYTES:
-            raise InvalidInput(
-                f"{where}.caption is longer than {MAX_CAPTION_BYTES} UTF-8 bytes",
-                details={"field": "caption"},
-            )
-        vec = self._vector(rec.embedding, self.dim, f"{where}.embedding", unit=True)
-        row: dict[str, Any] = {
-            "id": int(rec.id),
-            "uav_id": uav_id,
-            "round": round_number(rec.round, f"{where}.round"),
-            "frame_index": int(finite_value(rec.frame_index, f"{where}.frame_index")),
-            "time": finite_value(rec.time, f"{where}.time"),
-            "caption": caption,
-            "embedding": vec,
-        }
-        for f in ("x", "y", "z", "roll", "pitch", "yaw"):
-            row[f] = finite_value(getattr(rec, f), f"{where}.{f}")
-        row["position"] = [row["x"], row["y"], row["z"]]
-        return row
-
-    @staticmethod
-    def _vector(value: Any, dim: int, name: str, *, unit: bool = False) -> list[float]:
-        try:
-            arr = np.asarray(value, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            raise InvalidInput(
-                f"{name} must be a list of numbers", details={"field": name}
-            ) from exc
-        if arr.shape[0] != dim:
-            raise InvalidInput(
-                f"{name} must have {dim} numbers, got {arr.shape[0]}", details={"field": name}
-            )
-        if not np.all(np.isfinite(arr)):
-            raise InvalidInput(f"{name} must be finite (no NaN/inf)", details={"field": name})
-        if unit:  # scaled to length 1; a zero vector stays zero (similarity 0 to everything)
-            norm = float(np.linalg.norm(arr))
-            arr = arr / norm if norm > 0.0 else arr
-        return arr.astype(np.float32).tolist()
 
     def delete(self, collection: Collection, ids: Sequence[int]) -> None:
         ids = [int(i) for i in ids]
@@ -434,7 +279,7 @@ class MemoryStore:
             ids=ids,
             output_fields=[*self._output_fields(self.name(collection)), "embedding"],
         )
-        by_id = {int(r["id"]): _record(r) for r in rows}
+        by_id = {int(r["id"]): record(r) for r in rows}
         return [by_id[i] for i in ids if i in by_id]
 
     def has_collection(self, collection: Collection) -> bool:
@@ -528,7 +373,7 @@ class MemoryStore:
             offset=offset,
             partition_names=parts,
         )
-        return sorted((_record(r) for r in rows), key=lambda r: r.id)
+        return sorted((record(r) for r in rows), key=lambda r: r.id)
 
     def search_text(
         self,
@@ -544,9 +389,9 @@ class MemoryStore:
         cosine similarity.
         """
         k = _check_k(k, "k")
-        vec = self._vector(query_vec, self.dim, "query_vec", unit=True)
+        vec = vector(query_vec, self.dim, "query_vec", unit=True)
         rows = self._search(collection, "embedding", vec, k, filters)
-        return [_hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
+        return [hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
 
     def search_text_many(
         self,
@@ -564,14 +409,13 @@ class MemoryStore:
         """
         k = _check_k(k, "k")
         vecs = [
-            self._vector(v, self.dim, f"query_vecs[{i}]", unit=True)
-            for i, v in enumerate(query_vecs)
+            vector(v, self.dim, f"query_vecs[{i}]", unit=True) for i, v in enumerate(query_vecs)
         ]
         if not vecs:
             return []
         res = self._search_many(collection, "embedding", vecs, k, filters)
         return [
-            [_hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
+            [hit(r["entity"] | {"id": r["id"]}, float(r["distance"]), "text") for r in rows]
             for rows in res
         ]
 
@@ -590,7 +434,7 @@ class MemoryStore:
         nearest-``k`` list, which equals the nearest ``k`` within the radius.
         """
         k = _check_k(k, "k")
-        vec = self._vector(xyz, 3, "xyz")
+        vec = vector(xyz, 3, "xyz")
         if radius_m is not None and (finite_value(radius_m, "radius_m") < 0):
             raise InvalidInput("radius_m must be >= 0", details={"field": "radius_m"})
         rows = self._search(collection, "position", vec, k, filters)
@@ -599,7 +443,7 @@ class MemoryStore:
             dist_m = math.sqrt(max(float(r["distance"]), 0.0))  # Milvus L2 is squared
             if radius_m is not None and dist_m > radius_m:
                 continue
-            hits.append(_hit(r["entity"] | {"id": r["id"]}, -dist_m, "position"))
+            hits.append(hit(r["entity"] | {"id": r["id"]}, -dist_m, "position"))
         return hits
 
     def search_time(
@@ -640,14 +484,14 @@ class MemoryStore:
         if len(rows) >= MAX_K:
             keys = ["id", "time", "time_end"] if self._layout(name).rounds else ["id", "time"]
             rows = self._scan(name, expr, keys, parts)
-        rows.sort(key=lambda r: (_gap(r, centre), int(r["id"])))
+        rows.sort(key=lambda r: (gap(r, centre), int(r["id"])))
         rows = rows[:k]
         if rows and "caption" not in rows[0]:
             chosen = [int(r["id"]) for r in rows]
             rows = self._call(
                 self.client.get, name, ids=chosen, output_fields=self._output_fields(name)
             )
-        hits = [_hit(r, 1.0 / (1.0 + _gap(r, centre)), "time") for r in rows]
+        hits = [hit(r, 1.0 / (1.0 + gap(r, centre)), "time") for r in rows]
         hits.sort(key=lambda h: (h.time, h.id))
         return hits
 
@@ -705,7 +549,7 @@ class MemoryStore:
             limit=limit,
             partition_names=partitions,
         )
-        hits = [_hit(r, 1.0, "time") for r in rows]
+        hits = [hit(r, 1.0, "time") for r in rows]
         hits.sort(key=lambda h: (h.time, h.id))
         return hits
 
@@ -822,63 +666,3 @@ def _check_k(k: Any, name: str) -> int:
     if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= MAX_K:
         raise InvalidInput(f"{name} must be an integer in 1..{MAX_K}", details={"field": name})
     return int(k)
-
-
-def _gap(row: dict[str, Any], t: float) -> float:
-    """Seconds from ``t`` to the row's ``[time, time_end]`` (0 inside it)."""
-    t0 = float(row["time"])
-    t1 = float(row.get("time_end", t0))
-    return max(t0 - t, t - t1, 0.0)
-
-
-def _time_end(row: dict[str, Any]) -> float | None:
-    end = row.get("time_end")
-    return None if end is None or float(end) == float(row["time"]) else float(end)
-
-
-def _record(row: dict[str, Any]) -> MemoryRecord:
-    emb = row.get("embedding")
-    return MemoryRecord(
-        **{f: row[f] for f in SCALAR_FIELDS},
-        embedding=() if emb is None else np.asarray(emb, dtype=np.float32),
-        detections=row.get("detections") or (),
-        time_end=_time_end(row),
-    )
-
-
-def _hit(row: dict[str, Any], score: float, source: Any) -> MemoryHit:
-    return MemoryHit(
-        **{f: row[f] for f in SCALAR_FIELDS},
-        score=score,
-        source=source,
-        detections=row.get("detections") or (),
-        time_end=_time_end(row),
-    )
-
-
-MAX_DETECTIONS = 100
-
-
-def _detections(value: Any, where: str) -> list[dict[str, Any]]:
-    """Validated detections for the JSON field: label, finite [x, y, z] position, score."""
-    items = list(value or ())
-    if len(items) > MAX_DETECTIONS:
-        raise InvalidInput(
-            f"{where} has {len(items)} entries, over {MAX_DETECTIONS}", details={"field": where}
-        )
-    out = []
-    for j, det in enumerate(items):
-        if not isinstance(det, dict) or not str(det.get("label", "")).strip():
-            raise InvalidInput(f"{where}[{j}] needs a label", details={"field": where})
-        pos = det.get("position")
-        if not isinstance(pos, list | tuple) or not 2 <= len(pos) <= 3:
-            raise InvalidInput(f"{where}[{j}].position must be [x, y, z]", details={"field": where})
-        xyz = [finite_value(v, f"{where}[{j}].position") for v in pos]
-        row: dict[str, Any] = {
-            "label": str(det["label"])[:200],
-            "position": xyz + [0.0] * (3 - len(xyz)),
-        }
-        if det.get("score") is not None:
-            row["score"] = finite_value(det["score"], f"{where}[{j}].score")
-        out.append(row)
-    return out

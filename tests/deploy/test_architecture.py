@@ -20,13 +20,9 @@ MAX_FUNCTION_LINES = 100
 
 # (importing file, imported name) -> why it is still allowed. Remove an entry with its cause.
 PRIVATE_IMPORTS_ALLOWED: dict[tuple[str, str], str] = {}
-# Modules and functions their owners are splitting (issue 22); the limit holds for the rest.
-SIZE_ALLOWED: dict[str, str] = {
-    # owed splits (issue 23 added partitions and the keyframe policy to both); each reason
-    # names the part to move out, so the entry can go when it has moved
-    "services/memory/store.py": "partition routing and the row converters go to their own modules",
-    "services/ingestion/service.py": "the keyframe folding moves into ingestion/keyframes.py",
-}
+# "services/x.py" or "services/x.py::function" -> why it may stay large for now, naming the
+# part its owner moves out. Empty: every module and function keeps the limit.
+SIZE_ALLOWED: dict[str, str] = {}
 
 
 def _modules(*packages: str) -> list[Path]:
