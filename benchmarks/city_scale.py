@@ -24,8 +24,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import queue
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -129,6 +131,31 @@ def peak_rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of a live process and its descendants (Linux /proc).
+
+    Load-independent cost of a phase: on a shared host the wall time of each frame grows with
+    the load, its CPU time does not."""
+    total, todo = 0.0, [pid]
+    tick = os.sysconf("SC_CLK_TCK")
+    while todo:
+        p = todo.pop()
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+    return total
+
+
+def own_cpu_s() -> float:
+    """CPU seconds of this process alone (the stack it started is its child)."""
+    t = os.times()
+    return t.user + t.system
+
+
 def cache_counts(metrics_text: str) -> dict[str, float]:
     from prometheus_client.parser import text_string_to_metric_families
 
@@ -141,43 +168,87 @@ def cache_counts(metrics_text: str) -> dict[str, float]:
     return out
 
 
-def ingest(http: httpx.Client, stream: Path, n: int, args: argparse.Namespace) -> dict[str, Any]:
-    """Post the stream; returns frames/s and the batch latencies."""
+def ingest(
+    http: httpx.Client,
+    stream: Path,
+    n: int,
+    args: argparse.Namespace,
+    pids: dict[str, int] | None = None,
+) -> dict[str, Any]:
+    """Post the stream; returns frames/s, the batch latencies and the CPU ms per 1000 frames
+    each process of ``pids`` spent (``benchmark``: this one).
+
+    ``args.uploaders`` > 1 posts as a fleet does, several UAVs at once: each UAV's batches go,
+    in order, through one of that many uploader threads (a bounded queue each, so the stream
+    is still read as it is sent)."""
+    pids = {**(pids or {}), "benchmark": os.getpid()}
+
+    def cpu(k: str) -> float:
+        return own_cpu_s() if k == "benchmark" else cpu_s(pids[k])
+
+    cpu0 = {k: cpu(k) for k in pids}
     progress = Progress(n, args.progress_s)
-    registered: set[str] = set()
+    lock = threading.Lock()
     lat: list[float] = []
-    busy = 0
-    t0 = time.perf_counter()
-    folded = 0
-    for uav, round_no, frames in batches(stream, args.batch):
-        if uav not in registered:
-            http.post("/uavs", json={"id": uav}).raise_for_status()
-            registered.add(uav)
+    tally = {"busy": 0, "folded": 0}
+    failures: list[str] = []
+
+    def post(uav: str, round_no: int, frames: list[dict]) -> None:
         body = {"frames": frames, "round_id": round_no}
         while True:
             t1 = time.perf_counter()
             r = http.post(f"/uavs/{uav}/frames/batch", json=body)
             if r.status_code != 503:
                 break
-            busy += 1  # backpressure: wait as told
+            with lock:
+                tally["busy"] += 1  # backpressure: wait as told
             time.sleep(float(r.headers.get("Retry-After", "1")))
         r.raise_for_status()
-        lat.append(time.perf_counter() - t1)
         statuses = [f["status"] for f in r.json()["frames"]]
         bad = [s for s in statuses if s not in ("stored", "folded")]
         if bad:
-            raise SystemExit(f"frames not stored: {bad[:3]}")
-        folded += statuses.count("folded")
-        progress.advance(len(frames))
+            raise RuntimeError(f"frames not stored: {bad[:3]}")
+        with lock:
+            lat.append(time.perf_counter() - t1)
+            tally["folded"] += statuses.count("folded")
+            progress.advance(len(frames))
+
+    def uploader(q: queue.Queue) -> None:
+        while (job := q.get()) is not None:
+            if not failures:  # after a failure, drain without posting
+                try:
+                    post(*job)
+                except Exception as exc:  # noqa: BLE001 - reported after the join
+                    failures.append(f"{type(exc).__name__}: {exc}")
+
+    queues: list[queue.Queue] = [queue.Queue(maxsize=2) for _ in range(max(1, args.uploaders))]
+    threads = [threading.Thread(target=uploader, args=(q,), daemon=True) for q in queues]
+    for t in threads:
+        t.start()
+    slot: dict[str, int] = {}  # UAV -> its uploader, in order of first appearance
+    t0 = time.perf_counter()
+    for uav, round_no, frames in batches(stream, args.batch):
+        if uav not in slot:
+            http.post("/uavs", json={"id": uav}).raise_for_status()
+            slot[uav] = len(slot) % len(queues)
+        queues[slot[uav]].put((uav, round_no, frames))
+    for q in queues:
+        q.put(None)
+    for t in threads:
+        t.join()
     wall = time.perf_counter() - t0
+    if failures:
+        raise SystemExit(failures[0])
     return {
         "frames_per_s": round(n / wall, 1),
         "wall_s": round(wall, 1),
+        "uploaders": len(queues),
         "batch_p50_ms": round(percentile(lat, 50) * 1000, 1),
         "batch_p99_ms": round(percentile(lat, 99) * 1000, 1),
-        "busy_retries": busy,
-        "uavs": len(registered),
-        "folded_in_responses": folded,
+        "busy_retries": tally["busy"],
+        "uavs": len(slot),
+        "folded_in_responses": tally["folded"],
+        "cpu_ms_per_1000_frames": {k: round((cpu(k) - cpu0[k]) * 1e6 / n, 0) for k in pids},
     }
 
 
@@ -226,18 +297,30 @@ def raw_search(store: MemoryStore, embedder: Embedder, questions: list[str]) -> 
 
 
 def ask(http: httpx.Client, questions: list[str], warmup: int) -> dict[str, Any]:
+    """``/ask`` latency as the client sees it, and where it goes: the agent's own time
+    (``latency_ms``), the part of it spent in retrieval tools (their ``ms`` in the trace:
+    embedding + Milvus), and how many tool calls an answer made."""
     for q in questions[:warmup]:
         http.post("/ask", json={"question": q})
-    lat, errors = [], 0
+    lat, agent, tools, calls, errors = [], [], [], [], 0
     for q in questions:
         t0 = time.perf_counter()
         r = http.post("/ask", json={"question": q})
         lat.append((time.perf_counter() - t0) * 1000)
         errors += r.status_code != 200
+        if r.status_code == 200:
+            body = r.json()
+            steps = [s for s in body.get("trace", []) if "tool" in s]
+            agent.append(float(body.get("latency_ms", 0.0)))
+            tools.append(sum(float(s.get("ms", 0.0)) for s in steps))
+            calls.append(len([s for s in steps if not s.get("prefetched")]))
     return {
         "n": len(questions),
         "p50_ms": round(percentile(lat, 50), 1),
         "p99_ms": round(percentile(lat, 99), 1),
+        "agent_p50_ms": round(percentile(agent, 50), 1),
+        "tools_p50_ms": round(percentile(tools, 50), 1),
+        "tool_calls_p50": percentile(calls, 50),
         "errors": errors,
     }
 
@@ -279,6 +362,9 @@ def _parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--frames-per-uav", type=int, default=300, help="of the scenario repeated")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--batch", type=int, default=1000)
+    ap.add_argument(
+        "--uploaders", type=int, default=1, help="UAVs posting at once (1: one batch at a time)"
+    )
     ap.add_argument("--questions", type=int, default=60, help="/ask requests measured")
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument(
@@ -304,7 +390,11 @@ def _parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="only measure Milvus upsert rate against batch size (no stack, no HTTP)",
     )
+    ap.add_argument("--curve-sizes", type=int, nargs="+", default=[64, 128, 256, 512, 1024, 2048])
+    ap.add_argument("--curve-rows", type=int, default=8192)
     ap.add_argument("--progress-s", type=float, default=10.0)
+    ap.add_argument("--port", type=int, default=None, help="the API's port (default: a free one)")
+    ap.add_argument("--milvus-port", type=int, default=None, help="default: a free one")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results")
     return ap.parse_args(argv)
 
@@ -332,7 +422,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 "LAQA_KEYFRAME_POLICY": "true" if args.keyframes == "on" else "false",
             }
         )
-        settings = demo_settings(root / "data", auth_enabled=False)
+        settings = demo_settings(
+            root / "data", auth_enabled=False, port=args.port, milvus_port=args.milvus_port
+        )
         stack = LocalStack(settings, log_dir=root / "logs", worker=False)
         stack.start(timeout_s=300)
         try:
@@ -340,10 +432,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 # The first /ask loads the API's embedder and opens Milvus; no frame is written.
                 http.post("/ask", json={"question": mix[0]}).raise_for_status()
                 before = cache_counts(http.get("/metrics").text)
-                result: dict[str, Any] = {"frames": n, "ingest": ingest(http, stream, n, args)}
+                pids = {"api": stack.procs[0].pid, "milvus": stack.milvus.process.pid}  # type: ignore[union-attr]
+                result: dict[str, Any] = {
+                    "frames": n,
+                    "ingest": ingest(http, stream, n, args, pids),
+                }
                 after = cache_counts(http.get("/metrics").text)
                 # the upload's lookups only (the warm-up /ask embeds its own queries)
                 result["cache"] = {k: after[k] - before[k] for k in ("hit", "miss")}
+                import torch
+
+                # the references run as the API's model does (services.embedding.get_embedder:
+                # settings.torch_threads intra-op threads), not on torch's default of every core
+                torch.set_num_threads(settings.torch_threads)
                 embedder = Embedder(settings.embedding_model)
                 prefix = settings.milvus_collection_prefix
                 store = MemoryStore(
@@ -394,6 +495,7 @@ def _summarise(result: dict[str, Any], args: argparse.Namespace) -> dict[str, An
     result["cpus"] = os.cpu_count()
     result["object_index"] = args.object_index
     result["batch"] = args.batch
+    result["uploaders"] = args.uploaders
     return result
 
 
@@ -407,10 +509,18 @@ def _print(result: dict[str, Any]) -> None:
         ),  # fmt: skip
         ("nothing lost (the invariant)", str(result["nothing_lost"])),
         ("ingest frames/s (HTTP, batches)", f"{i['frames_per_s']} ({i['wall_s']} s)"),
+        (
+            "ingest CPU ms / 1000 frames (api, milvus, bench)",
+            ", ".join(f"{v:.0f}" for v in i["cpu_ms_per_1000_frames"].values()),
+        ),  # fmt: skip
         ("raw embedding, distinct captions/s", str(raw["embed_distinct_per_s"])),
         ("ratio ingest / raw embedding", str(r["ingest_over_raw_embedding"])),
         ("cache hit rate", str(result["cache"]["hit_rate"])),
         ("/ask p50 / p99 ms", f"{a['p50_ms']} / {a['p99_ms']} (n={a['n']}, errors {a['errors']})"),
+        (
+            "/ask p50 ms: agent / its retrieval tools; tool calls",
+            f"{a['agent_p50_ms']} / {a['tools_p50_ms']}; {a['tool_calls_p50']}",
+        ),  # fmt: skip
         (
             "raw search p50 ms / embed+search p50 ms",
             f"{raw['search_p50_ms']} / {raw['embed_search_p50_ms']}",
@@ -435,9 +545,11 @@ def _print(result: dict[str, Any]) -> None:
 def insert_curve(
     sizes: tuple[int, ...] = (64, 128, 256, 512, 1024, 2048), rows: int = 8192, dim: int = 384
 ) -> dict[str, Any]:
-    """Milvus upsert rows/s against batch size: ``rows`` random unit vectors into a fresh
-    collection of the memory's schema on a private Milvus Lite server, one upsert per batch,
-    one flush at the end (as the ingestion pipeline writes). Sizes the pipeline's chunks."""
+    """Milvus write rows/s against batch size: ``rows`` random unit vectors into a fresh
+    collection of the memory's schema on a private Milvus Lite server, one write per batch,
+    one flush at the end (as the ingestion pipeline writes), both ways the store writes:
+    ``upsert`` (re-sent frames: per-round lookup + upsert) and ``insert`` (ids new to the
+    memory, ``upsert(..., new=True)``). Sizes the pipeline's chunks."""
     from services.memory.schemas import MemoryRecord
     from services.memory.server import MilvusLiteServer, free_port
 
@@ -447,8 +559,9 @@ def insert_curve(
         server = MilvusLiteServer(data_dir=Path(tmp), port=free_port()).start(timeout_s=120)
         try:
             client = connect(uri=server.uri, timeout_s=300.0)
-            for size in sizes:
-                store = MemoryStore(client, dim=dim, prefix=f"curve{size}", timeout_s=300.0)
+            for size, mode in ((z, m) for z in sizes for m in ("upsert", "insert")):
+                prefix = f"curve{size}{mode}"
+                store = MemoryStore(client, dim=dim, prefix=prefix, timeout_s=300.0)
                 store.ensure_collections()
                 vecs = rng.standard_normal((rows, dim)).astype(np.float32)
                 recs = [
@@ -461,25 +574,30 @@ def insert_curve(
                 ]  # fmt: skip
                 t0 = time.perf_counter()
                 for start in range(0, rows, size):
-                    store.upsert("global", recs[start : start + size], flush=False)
+                    part = recs[start : start + size]
+                    store.upsert("global", part, flush=False, new=mode == "insert")
                 store.flush("global")
                 wall = time.perf_counter() - t0
                 point = {
+                    "mode": mode,
                     "batch": size,
                     "rows_per_s": round(rows / wall, 1),
                     "wall_s": round(wall, 2),
                 }
                 out["curve"].append(point)
-                print(f"batch {size:>5}: {point['rows_per_s']:>8} rows/s", file=sys.stderr)
+                msg = f"{mode} batch {size:>5}: {point['rows_per_s']:>8} rows/s"
+                print(msg, file=sys.stderr)
                 store.drop_collections()
             client.close()
         finally:
             server.stop()
-    best = max(out["curve"], key=lambda p: p["rows_per_s"])
-    # the smallest batch within 10 % of the best: bounded memory, same throughput
-    out["chosen"] = min(
-        p["batch"] for p in out["curve"] if p["rows_per_s"] >= 0.9 * best["rows_per_s"]
-    )
+    for mode in ("upsert", "insert"):
+        curve = [p for p in out["curve"] if p["mode"] == mode]
+        best = max(curve, key=lambda p: p["rows_per_s"])
+        # the smallest batch within 10 % of the best: bounded memory, same throughput
+        out[f"chosen_{mode}"] = min(
+            p["batch"] for p in curve if p["rows_per_s"] >= 0.9 * best["rows_per_s"]
+        )
     out["load_avg"] = os.getloadavg()
     return out
 
@@ -487,7 +605,7 @@ def insert_curve(
 def main(argv: list[str] | None = None) -> int:
     args = _parse_args(argv)
     if args.insert_curve:
-        curve = insert_curve()
+        curve = insert_curve(tuple(args.curve_sizes), rows=args.curve_rows)
         args.out.mkdir(parents=True, exist_ok=True)
         path = args.out / "city_scale_insert_curve.json"
         path.write_text(json.dumps(curve, indent=2) + "\n")

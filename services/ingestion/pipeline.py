@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any
@@ -43,10 +43,13 @@ def write_vectors(
     records_for: Callable[[Sequence[Any], np.ndarray], Records],
     chunk: int = 256,
     depth: int = 2,
+    new_ids: Collection[int] = frozenset(),
 ) -> dict[int, str]:
     """Embed and upsert ``frames`` (SQL ``Frame`` rows with captions) in overlapped chunks.
 
-    ``records_for(frames, vectors)`` builds each collection's records for one chunk. Returns
+    ``records_for(frames, vectors)`` builds each collection's records for one chunk. The
+    records of ``new_ids`` (frames whose SQL row this request made, so no vector of theirs
+    can exist) are inserted, not upserted: no delete and no lookup per row. Returns
     ``{frame id: error}`` for the frames whose vectors did not land (empty: all written).
     """
     errors: dict[int, str] = {}
@@ -72,7 +75,7 @@ def write_vectors(
                 continue
             settle(max(0, depth - 1))  # backpressure: never more than `depth` chunks held
             written |= {t for t, recs in by_target.items() if recs}
-            inflight.append((part, pool.submit(_upsert_all, store, by_target)))
+            inflight.append((part, pool.submit(_upsert_all, store, by_target, new_ids)))
         settle(0)
     try:
         for target in sorted(written):
@@ -83,10 +86,14 @@ def write_vectors(
     return errors
 
 
-def _upsert_all(store: Any, by_target: Records) -> None:
+def _upsert_all(store: Any, by_target: Records, new_ids: Collection[int]) -> None:
     for target, records in by_target.items():
-        if records:
-            store.upsert(target, records, flush=False)
+        new = [r for r in records if r.id in new_ids]
+        old = [r for r in records if r.id not in new_ids]
+        if new:
+            store.upsert(target, new, flush=False, new=True)
+        if old:
+            store.upsert(target, old, flush=False)
 
 
 class IngestionBusy(BackendUnavailable):

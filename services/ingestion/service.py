@@ -24,14 +24,16 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import func, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import set_committed_value
 
 from services.blobs import BlobStore, sha256_hex
 from services.config import Settings
 from services.db.models import Frame, Memory, Pilot, Uav
-from services.errors import AppError, Conflict, InvalidInput, NotFound, PayloadTooLarge
+from services.errors import Conflict, InvalidInput, NotFound, PayloadTooLarge
+from services.ingestion.captions import caption_missing
 from services.ingestion.images import check_image
 from services.ingestion.keyframes import fold_observations, keyframe_policy
 from services.ingestion.pipeline import budget_for, write_vectors
@@ -51,14 +53,6 @@ class Encoder(Protocol):
     dim: int
 
     def encode(self, texts: Sequence[str]) -> np.ndarray: ...
-
-
-class VectorStore(Protocol):
-    def upsert(
-        self, collection: Target, records: Sequence[MemoryRecord], *, flush: bool = True
-    ) -> int: ...
-
-    def flush(self, collection: Target) -> None: ...
 
 
 @dataclass
@@ -288,48 +282,44 @@ def _ingest_frames(
         if item.image is not None and sha is not None and not ctx.blobs.exists(sha):
             ctx.blobs.put(item.image)
 
-    outcomes: list[FrameOutcome] = []
-    new_frames: list[Frame] = []
+    rows: list[dict[str, Any]] = []  # the new frames' SQL rows, inserted in one statement
     for item, sha, dets in zip(items, shas, ground, strict=True):
-        old = existing.get(item.meta.index)
-        if old is not None:
-            outcomes.append(FrameOutcome(old, False))
+        if item.meta.index in existing:
             continue
         meta = item.meta
         payload = meta.payload_bits
         if payload is None and item.image is not None:
             payload = 8 * len(item.image)
         x, y, z, roll, pitch, yaw = meta.pose
-        frame = Frame(
-            uav_id=uav_id,
-            index=meta.index,
-            time=meta.time,
-            x=x,
-            y=y,
-            z=z,
-            roll=roll,
-            pitch=pitch,
-            yaw=yaw,
-            payload_bits=payload,
-            image_sha256=sha,
-            caption=meta.caption,
-            caption_source="provided" if meta.caption is not None else None,
-            status="pending",
-            attempts=0,
-            idempotency_key=idempotency_key if len(items) == 1 else None,
-            detections=dets or None,
+        rows.append(
+            {
+                "uav_id": uav_id,
+                "index": meta.index,
+                "time": meta.time,
+                "x": x,
+                "y": y,
+                "z": z,
+                "roll": roll,
+                "pitch": pitch,
+                "yaw": yaw,
+                "payload_bits": payload,
+                "image_sha256": sha,
+                "caption": meta.caption,
+                "caption_source": "provided" if meta.caption is not None else None,
+                "status": "pending",
+                "attempts": 0,
+                "idempotency_key": idempotency_key if len(items) == 1 else None,
+                "detections": dets or None,
+            }
         )
-        new_frames.append(frame)
-        outcomes.append(FrameOutcome(frame, True))
-    session.add_all(new_frames)
-    try:
-        session.flush()
-    except IntegrityError as exc:
-        session.rollback()
-        raise Conflict(
-            f"frames of {uav_id} were uploaded concurrently by another request: send again",
-            details={"field": "frames"},
-        ) from exc
+    new_frames = _insert_frames(session, uav_id, rows)
+    made = iter(new_frames)
+    outcomes = [
+        FrameOutcome(existing[it.meta.index], False)
+        if it.meta.index in existing
+        else FrameOutcome(next(made), True)
+        for it in items
+    ]
 
     to_write = _add_membership(session, [o.frame for o in outcomes], target, round_id)
     # Frames already known but left pending / failed by an earlier failure: finish them too.
@@ -338,8 +328,25 @@ def _ingest_frames(
             to_write.append(o.frame)
     session.commit()  # durable intent before touching Milvus
     if to_write:
-        _complete(session, ctx, to_write)
+        _complete(session, ctx, to_write, new_ids={f.id for f in new_frames})
     return outcomes
+
+
+def _insert_frames(session: Session, uav_id: str, rows: list[dict[str, Any]]) -> list[Frame]:
+    """Insert the new frames' rows in one bulk statement; returns them as ``Frame`` objects in
+    the order of ``rows`` (an ORM unit-of-work flush of 1000 objects cost most of an upload's
+    SQL time). A concurrent upload of the same frames is a 409: send again."""
+    if not rows:
+        return []
+    stmt = insert(Frame).returning(Frame, sort_by_parameter_order=True)
+    try:
+        return list(session.scalars(stmt, rows))
+    except IntegrityError as exc:
+        session.rollback()
+        raise Conflict(
+            f"frames of {uav_id} were uploaded concurrently by another request: send again",
+            details={"field": "frames"},
+        ) from exc
 
 
 def _ground_detections(uav: Uav, items: Sequence[FrameInput]) -> list[list[dict[str, Any]]]:
@@ -365,23 +372,20 @@ def _add_membership(
 ) -> list[Frame]:
     """Record that ``frames`` belong in ``target``; returns the ones that need a vector write."""
     ids = [f.id for f in frames]
-    need: list[Frame] = []
-    if target == "global":
-        have = set(session.scalars(select(Memory.frame_id).where(Memory.frame_id.in_(ids))))
-        new = [Memory(frame_id=f.id, round_id=round_id) for f in frames if f.id not in have]
-    else:
-        have = set(
-            session.scalars(
-                select(Pilot.frame_id).where(Pilot.round_id == round_id, Pilot.frame_id.in_(ids))
-            )
-        )
-        new = [Pilot(round_id=round_id, frame_id=f.id) for f in frames if f.id not in have]
-    session.add_all(new)
-    new_ids = {m.frame_id for m in new}
-    for f in frames:
-        if f.id in new_ids:
+    table: Any = Memory if target == "global" else Pilot
+    have: set[int] = set()
+    for start in range(0, len(ids), 900):
+        chunk = ids[start : start + 900]
+        stmt = select(table.frame_id).where(table.frame_id.in_(chunk))
+        if target != "global":
+            stmt = stmt.where(Pilot.round_id == round_id)
+        have.update(session.scalars(stmt))
+    need = [f for f in frames if f.id not in have]
+    if need:  # one bulk statement, not a unit-of-work flush per object
+        session.execute(insert(table), [{"frame_id": f.id, "round_id": round_id} for f in need])
+    for f in need:
+        if f.status != "pending":
             f.status = "pending"
-            need.append(f)
     session.flush()
     return need
 
@@ -405,54 +409,23 @@ def memberships(session: Session, ids: Sequence[int]) -> tuple[dict[int, int], d
     return global_round, pilot_round
 
 
-def _caption_missing(ctx: IngestContext, frames: Sequence[Frame]) -> dict[int, str]:
-    """Caption frames that came without one; returns ``{frame id: error}`` for failures.
-
-    A failure is recorded on the frame (``failed`` + the backend's reason) and retried later by
-    :func:`retry_pending`, never dropped.
-    """
-    errors: dict[int, str] = {}
-    for f in frames:
-        if f.caption is not None:
-            continue
-        if ctx.captioner is None or f.image_sha256 is None:
-            errors[f.id] = "caption: no captioner configured or no image to caption"
-            continue
-        try:
-            image = ctx.blobs.get(f.image_sha256)
-            text, source = _run_captioner(ctx.captioner, image)
-        except Exception as exc:  # noqa: BLE001 - any backend failure is recorded per frame
-            reason = getattr(exc, "reason", None)
-            msg = exc.message if isinstance(exc, AppError) else str(exc)
-            errors[f.id] = f"caption{f' ({reason})' if reason else ''}: {msg}"
-            continue
-        text = " ".join(text.split())
-        if not text:
-            errors[f.id] = "caption: the captioner returned an empty caption"
-            continue
-        f.caption = text.encode("utf-8")[:MAX_CAPTION_BYTES].decode("utf-8", errors="ignore")
-        f.caption_source = source
-    return errors
-
-
-def _run_captioner(captioner: Any, image: bytes) -> tuple[str, str]:
-    """``(text, source)`` from a ``services.captioning`` Captioner (a ``CaptionResult``)."""
-    out = captioner.caption(image)
-    if isinstance(out, str):
-        return out, str(getattr(captioner, "name", "captioner"))
-    return str(out.text), str(getattr(out, "source", None) or getattr(captioner, "name", ""))
-
-
-def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> RetryReport:
+def _complete(
+    session: Session,
+    ctx: IngestContext,
+    frames: Sequence[Frame],
+    *,
+    new_ids: set[int] | frozenset[int] = frozenset(),
+) -> RetryReport:
     """Caption, embed and upsert ``frames``; record success or the error on each; commit.
 
     Detections come from the SQL row too, so every later write of a frame's vector (a retry,
-    a new membership, a repair) carries them.
+    a new membership, a repair) carries them. ``new_ids``: frames whose SQL row the calling
+    request inserted (their vectors are inserted; a retry upserts, see ``pipeline``).
     """
     report = RetryReport(attempted=len(frames))
     ids = [f.id for f in frames]
     global_round, pilot_round = memberships(session, ids)
-    errors = _caption_missing(ctx, frames)
+    errors = caption_missing(ctx.captioner, ctx.blobs, frames)
     ready = [f for f in frames if f.id not in errors]
     folded: set[int] = set()
     regrown: list[Frame] = []  # earlier keyframes whose interval this call extends
@@ -489,17 +462,20 @@ def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> 
             records_for=records_for,
             chunk=s.ingest_chunk_frames,
             depth=s.ingest_pipeline_depth,
+            new_ids=new_ids,
         )
-    for f in frames:
-        f.attempts = (f.attempts or 0) + 1
-        if f.id in errors:
-            f.status = "failed"
-            f.error = errors[f.id][:2000]
-            report.failed += 1
-        else:
-            f.status = "folded" if f.id in folded else "stored"
-            f.error = None
-            report.stored += 1
+    outcome = [
+        {
+            "id": f.id,
+            "attempts": (f.attempts or 0) + 1,
+            "status": "failed" if f.id in errors else "folded" if f.id in folded else "stored",
+            "error": errors[f.id][:2000] if f.id in errors else None,
+        }
+        for f in frames
+    ]
+    _set_outcome(session, frames, outcome)
+    report.failed = sum(o["status"] == "failed" for o in outcome)
+    report.stored = len(frames) - report.failed
     for f in regrown:  # its vector still has the old interval: rewrite it on retry
         if f.id in errors:
             f.status, f.error = "failed", errors[f.id][:2000]
@@ -509,6 +485,16 @@ def _complete(session: Session, ctx: IngestContext, frames: Sequence[Frame]) -> 
         stored = [f.id for f in frames if f.status == "stored"]
         on_frames_stored(session, store=ctx.store, embedder=ctx.embedder, frame_ids=stored)
     return report
+
+
+def _set_outcome(session: Session, frames: Sequence[Frame], rows: list[dict[str, Any]]) -> None:
+    """Write each frame's status, error and attempts in one bulk UPDATE by primary key and
+    show them on the loaded objects (the ORM's flush of 1000 dirty objects cost more)."""
+    if rows:
+        session.execute(update(Frame), rows)
+    for f, row in zip(frames, rows, strict=True):
+        for key in ("attempts", "status", "error"):
+            set_committed_value(f, key, row[key])
 
 
 def _record(frame: Frame, round_no: int, vec: np.ndarray) -> MemoryRecord:

@@ -46,6 +46,33 @@ def matching(parts: Sequence[str], filters: MemoryFilter) -> list[str]:
     return keep
 
 
+def put_rows(
+    client: MilvusClient,
+    call: Callable[..., Any],
+    name: str,
+    rows: list[dict[str, Any]],
+    *,
+    partition: str | None = None,
+    new: bool = False,
+    timeout_s: float = 30.0,
+) -> None:
+    """Write one batch: ``insert`` when the caller knows none of the ids has a row (``new``),
+    else ``upsert``.
+
+    Milvus checks no primary key on insert (a second insert of an id makes a second row), so
+    the insert is tried once, without the connection retry: if it fails its outcome is
+    unknown, and the batch is upserted instead, which overwrites whatever part landed.
+    """
+    kwargs: dict[str, Any] = {} if partition is None else {"partition_name": partition}
+    if new:
+        try:
+            client.insert(name, rows, timeout=timeout_s, **kwargs)
+            return
+        except Exception as exc:  # noqa: BLE001 - upserted below, through the retry
+            log.info("insert of %d rows into %s failed, upserting: %s", len(rows), name, exc)
+    call(client.upsert, name, rows, **kwargs)
+
+
 class RoundPartitions:
     """The per-round partitions of the store's collections (created on first write).
 
@@ -84,18 +111,18 @@ class RoundPartitions:
         parts = self.call(self.client.list_partitions, name)
         return sorted(r for p in parts if (r := partition_round(p)) is not None)
 
-    def write(self, name: str, batch: list[dict[str, Any]]) -> None:
+    def write(self, name: str, batch: list[dict[str, Any]], *, new: bool = False) -> None:
         """Upsert rows into their round's partition; a row whose round changed leaves the old one.
 
         An upsert only overwrites within the partition it names, so a frame that moves round
         (a candidate re-sent in a later pilot round) is deleted first, else a search of the
         old round's partition alone would still see it there. Costs one primary-key lookup
-        per batch.
+        per batch, skipped for ``new`` rows (no row of theirs exists: see :func:`put_rows`).
         """
         by_round: dict[int, list[dict[str, Any]]] = {}
         for row in batch:
             by_round.setdefault(row["round"], []).append(row)
-        for start in range(0, len(batch), self.batch):
+        for start in range(0, 0 if new else len(batch), self.batch):
             ids = [r["id"] for r in batch[start : start + self.batch]]
             new_round = {r["id"]: r["round"] for r in batch[start : start + self.batch]}
             old = self.call(self.client.get, name, ids=ids, output_fields=["round"])
@@ -108,8 +135,14 @@ class RoundPartitions:
         for round_no, rows in sorted(by_round.items()):
             part = self.ensure(name, round_no)
             for start in range(0, len(rows), self.batch):
-                self.call(
-                    self.client.upsert, name, rows[start : start + self.batch], partition_name=part
+                put_rows(
+                    self.client,
+                    self.call,
+                    name,
+                    rows[start : start + self.batch],
+                    partition=part,
+                    new=new,
+                    timeout_s=self.timeout_s,
                 )
 
     def ensure(self, name: str, round_no: int) -> str:

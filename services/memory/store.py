@@ -23,6 +23,7 @@ from services.memory.partitions import (  # noqa: F401 - re-exported for callers
     RoundPartitions,
     partition_name,
     partition_round,
+    put_rows,
 )
 from services.memory.retrying import ConnectionLost, milvus_retrying, translate_error
 from services.memory.rows import Layout, gap, hit, output_fields, record, to_row, vector
@@ -191,13 +192,21 @@ class MemoryStore:
 
     # --- writes ----------------------------------------------------------------------------
     def upsert(
-        self, collection: Collection, records: Iterable[MemoryRecord], *, flush: bool = True
+        self,
+        collection: Collection,
+        records: Iterable[MemoryRecord],
+        *,
+        flush: bool = True,
+        new: bool = False,
     ) -> int:
         """Insert or overwrite rows by id; returns how many distinct ids were written.
 
         Every record is validated before the first row is sent, so bad input stores nothing.
         Within one call the last record of a repeated id wins. ``flush=False`` leaves sealing
         to the caller's :meth:`flush` (a pipelined writer seals once per upload, not per chunk).
+        ``new=True``: the caller knows no id has a row yet (SQL ids issued by this request),
+        so rows are inserted, without an upsert's delete and the per-round lookup
+        (:func:`~services.memory.partitions.put_rows` says why that cannot double a row).
         """
         name = self.name(collection)
         rows: dict[int, dict[str, Any]] = {}
@@ -207,10 +216,11 @@ class MemoryStore:
             rows[row["id"]] = row
         batch = list(rows.values())
         if layout.rounds:
-            self._parts.write(name, batch)
+            self._parts.write(name, batch, new=new)
         else:
             for start in range(0, len(batch), UPSERT_BATCH):
-                self._call(self.client.upsert, name, batch[start : start + UPSERT_BATCH])
+                rows = batch[start : start + UPSERT_BATCH]
+                put_rows(self.client, self._call, name, rows, new=new, timeout_s=self.timeout_s)
         if batch and flush:
             # Seal what was written: Milvus searches a growing segment by brute force
             # (measured: 540 ms for a top-5 over 10k rows) but a sealed one through its index

@@ -29,11 +29,13 @@ class FaultyStore:
         self.upserts: list[int] = []
         self.flushes = 0
 
-    def upsert(self, collection: Any, records: Any, *, flush: bool = True) -> int:
+    def upsert(
+        self, collection: Any, records: Any, *, flush: bool = True, new: bool = False
+    ) -> int:
         self.upserts.append(len(records))
         if len(self.upserts) == self.fail_call:
             raise ConnectionError("injected: Milvus connection reset")
-        return self.inner.upsert(collection, records, flush=flush)
+        return self.inner.upsert(collection, records, flush=flush, new=new)
 
     def flush(self, collection: Any) -> None:
         self.flushes += 1

@@ -67,3 +67,33 @@ def test_a_keyframe_interval_matches_windows_inside_it(store: Any, embedder: Any
     assert store.count("global", MemoryFilter(time_window=(25.0, 31.0))) == 2  # key + t=30
     assert store.count("global", MemoryFilter(time_window=(28.5, 29.5))) == 0
     assert store.get("global", [recs[3].id])[0].time_end is None  # a plain frame: an instant
+
+
+class _LostReply:
+    """The real client whose insert lands and then loses its reply (a reset connection)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.inserts = 0
+
+    def insert(self, *args: Any, **kwargs: Any) -> Any:
+        self.inserts += 1
+        self.inner.insert(*args, **kwargs)
+        raise ConnectionError("injected: reply lost after the insert landed")
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+
+def test_new_rows_are_inserted_and_a_lost_insert_reply_doubles_nothing(
+    store: Any, embedder: Any
+) -> None:
+    recs = make_records(embedder)
+    store.upsert("global", recs[:4], new=True)
+    assert store.count("global") == 4
+    lossy = _LostReply(store.client)
+    store.client = store._parts.client = lossy
+    store.upsert("global", recs[4:], new=True)  # the insert landed; the upsert overwrites it
+    assert lossy.inserts == 2  # one per round of recs[4:] (rounds 2 and 1), none retried
+    assert store.count("global") == len(recs)
+    assert sorted(r.id for r in store.query("global")) == sorted(r.id for r in recs)
