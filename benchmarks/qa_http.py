@@ -1,0 +1,229 @@
+"""Open-world ``/ask`` accuracy as a user gets it: HTTP ingestion, the persisted object index.
+
+For each (preset, seed): a fresh running stack (``uvicorn api.main:app`` + a Milvus Lite server
++ SQLite, ``demo.launch.LocalStack``, no auth, no rate limit); the scenario's UAVs registered with
+their camera profiles (``POST /uavs``); every frame uploaded in time-ordered batches
+(``POST /uavs/{id}/frames/batch``: caption, pose, detector boxes, which the server projects;
+360° cameras send ground positions, as the simulated fleet does), so the object index is built
+by the upload itself; then every question of :mod:`simulator.questions_open` through
+``POST /ask`` (extractive backend, no language model), judged by
+``services.qa.scoring.judge_open``. Ground truth is used by the judge alone.
+
+Seeds (fixed before measuring; none of them overlaps the in-process splits' report / confirm
+seeds of ``benchmarks/qa_open.py`` or the pre-registered block 7000–7099):
+
+- ``calibration`` 10–11: ``--calibrate`` asks with ``min_confidence`` 1.0, so every answer comes
+  back in ``best_guess`` with its raw score, and refits the isotonic map and the ``unknown``
+  threshold (rule: the lowest threshold whose confidently-wrong rate on these seeds is ≤ 4 %,
+  a margin under the 5 % target; ``qa_open.calibrate``) into ``services/qa/calibration.json``.
+- ``fresh50`` 50–52 and ``fresh60`` 60–62: evaluation blocks, each measured once with the
+  shipped default threshold.
+
+    nice -n 10 python -m benchmarks.qa_http --split calibration --calibrate
+    nice -n 10 python -m benchmarks.qa_http --split fresh50
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+
+import httpx  # noqa: E402
+
+from benchmarks.qa_open import FRAMES_PER_UAV, PRESETS, calibrate, markdown, summarise  # noqa: E402
+
+SPLITS = {
+    "dev": [0, 1, 2], "calibration": [10, 11], "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
+}  # fmt: skip
+BATCH = 100
+PORT_BASE = 18100  # this session's port range (181xx)
+
+
+def _frame_body(frame: Any, cam: Any) -> dict[str, Any]:
+    """One scenario frame as a batch-upload item: boxes for a nadir camera, ground positions
+    for a 360° camera (projected on board)."""
+    from simulator.fleet import onboard_positions
+
+    if cam.panoramic:
+        frame = onboard_positions(frame, cam)
+        dets = [{"label": d["label"], "position": list(d["position"])} for d in frame.detections]
+    else:
+        dets = [{"label": d.label, "box": list(d.bbox)} for d in frame.detections or ()]
+    return {
+        "index": frame.index, "time": frame.time, "pose": list(frame.pose),
+        "caption": frame.caption or None, "payload_bits": frame.payload_bits,
+        "detections": dets[:100] or None,
+    }  # fmt: skip
+
+
+def ingest(client: httpx.Client, scenario: Any) -> dict[str, float]:
+    """Register the UAVs and upload every captioned frame, UAVs side by side in time order."""
+    for u in scenario.uavs:
+        cam = {k: getattr(u.camera, k) for k in ("width", "height", "fov_deg", "pitch_deg")}
+        cam["projection"] = u.camera.projection
+        body = {"id": u.id, "platform": u.platform, "camera_profile": cam}
+        client.post("/uavs", json=body).raise_for_status()
+    batches = []
+    for u in scenario.uavs:
+        rows = [f for f in scenario.frames_of(u.id) if f.caption]
+        batches += [(u, rows[i : i + BATCH]) for i in range(0, len(rows), BATCH)]
+    batches.sort(key=lambda b: b[1][0].time)
+    t0, frames = time.perf_counter(), 0
+    for u, rows in batches:
+        items = [_frame_body(f, u.camera) for f in rows]
+        r = client.post(f"/uavs/{u.id}/frames/batch", json={"round_id": 0, "frames": items})
+        if r.status_code >= 300:
+            raise RuntimeError(f"upload {u.id}: {r.status_code} {r.text[:400]}")
+        frames += len(items)
+    return {"frames": frames, "ingest_s": round(time.perf_counter() - t0, 1)}
+
+
+def ask_all(
+    client: httpx.Client, questions: list[Any], *, preset: str, seed: int, calibrating: bool
+) -> list[dict[str, Any]]:
+    """Every question through ``POST /ask``, judged (and, calibrating, the withheld guess)."""
+    from services.qa.scoring import judge_open
+
+    rows = []
+    for q in questions:
+        body: dict[str, Any] = {"question": q.question}
+        if calibrating:
+            body["min_confidence"] = 1.0  # every answer withheld: raw score + answer in best_guess
+        t0 = time.perf_counter()
+        r = client.post("/ask", json=body)
+        ms = (time.perf_counter() - t0) * 1000
+        if r.status_code != 200:
+            raise RuntimeError(f"/ask {q.question!r}: {r.status_code} {r.text[:400]}")
+        pred = r.json()
+        guess = pred.get("best_guess") or {}
+        ok = judge_open(q.family, q.expected, pred)
+        would = judge_open(q.family, q.expected, {**pred, **guess}) if guess else ok
+        rows.append({
+            "preset": preset, "seed": seed, "family": q.family, "style": q.style,
+            "question": q.question, "type": pred["type"], "answer": pred["answer"],
+            "correct": bool(ok), "would_be_correct": bool(would),
+            "confidence": pred.get("confidence"), "raw": guess.get("raw", pred.get("confidence")),
+            "ms": round(ms, 2), "expected": q.expected,
+        })  # fmt: skip
+    return rows
+
+
+def _instances(database_url: str) -> int:
+    """How many object instances the upload fused (read from the stack's database)."""
+    from sqlalchemy import create_engine, func, select
+
+    from services.objects.models import ObjectInstance
+
+    engine = create_engine(database_url)
+    try:
+        with engine.connect() as c:
+            return int(c.scalar(select(func.count()).select_from(ObjectInstance)) or 0)
+    finally:
+        engine.dispose()
+
+
+def run_seed(
+    preset: str, seed: int, *, slot: int, per_family: int, calibrating: bool, say: Any
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """One scenario on its own fresh stack: ingest over HTTP, then ask over HTTP."""
+    from demo.launch import LocalStack, demo_settings
+    from simulator.generate import generate_scenario
+    from simulator.questions_open import make_open_questions
+
+    scenario = generate_scenario(
+        preset, seed=seed, frames_per_uav=FRAMES_PER_UAV[preset], detections=True
+    )
+    questions = make_open_questions(scenario, seed=seed, per_family=per_family)
+    tmp = Path(tempfile.mkdtemp(prefix="laqa-qa-http-"))
+    port = PORT_BASE + 2 * (slot % 40)
+    settings = demo_settings(
+        tmp / "data", port=port, milvus_port=port + 1, auth_enabled=False,
+        milvus_collection_prefix="qh" + uuid.uuid4().hex[:8],
+    )  # fmt: skip
+    stack = LocalStack(settings, log_dir=tmp / "logs", worker=False).start(timeout_s=300)
+    try:
+        with httpx.Client(base_url=stack.url, timeout=600) as client:
+            client.get("/readyz", timeout=300).raise_for_status()
+            info = ingest(client, scenario)
+            say(f"{preset} seed {seed}: {info['frames']} frames in {info['ingest_s']} s")
+            info["instances"] = _instances(settings.database_url)
+            rows = ask_all(client, questions, preset=preset, seed=seed, calibrating=calibrating)
+        return rows, info
+    finally:
+        stack.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def run(
+    *, split: str, presets: list[str] | None = None, per_family: int = 5,
+    out: Path | None = None, calibrate_to: Path | None = None, say: Any = print,
+) -> dict[str, Any]:  # fmt: skip
+    """One split over HTTP; returns the summary (JSON / Markdown under ``out``)."""
+    os.environ["LAQA_RATE_LIMIT_PER_MINUTE"] = "0"  # measure answers, not the limiter
+    presets = list(presets or PRESETS)
+    seeds = SPLITS[split]
+    rows: list[dict[str, Any]] = []
+    scenarios = []
+    slot = 0
+    for preset in presets:
+        for seed in seeds:
+            r, info = run_seed(
+                preset, seed, slot=slot, per_family=per_family,
+                calibrating=calibrate_to is not None, say=say,
+            )  # fmt: skip
+            slot += 1
+            rows += r
+            scenarios.append({"preset": preset, "seed": seed, **info})
+    summary = summarise(rows)
+    result: dict[str, Any] = {
+        "split": split, "seeds": seeds, "presets": presets, "path": "http+object-index",
+        "scenarios": scenarios, "load_avg": [round(v, 2) for v in os.getloadavg()], **summary,
+    }  # fmt: skip
+    if calibrate_to is not None:
+        result["calibration"] = calibrate(rows, calibrate_to)
+    md = markdown(summary, split, seeds, presets).replace("(extractive", "(HTTP, object index")
+    if calibrate_to is not None:
+        md += "\n\n(calibrating: every answer withheld; accuracy above counts no answer.)"
+    result["markdown"] = md
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"qa_http_{split}.json").write_text(
+            json.dumps({**result, "rows": rows}, indent=1, default=str)
+        )
+        (out / f"qa_http_{split}.md").write_text(md + "\n")
+    return result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--split", choices=sorted(SPLITS), required=True)
+    ap.add_argument("--presets", nargs="+", default=list(PRESETS))
+    ap.add_argument("--per-family", type=int, default=5)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    ap.add_argument("--calibrate", action="store_true", help="refit confidence on this split")
+    args = ap.parse_args()
+    if args.calibrate and args.split != "calibration":
+        ap.error("--calibrate fits on the calibration split only")
+    from services.qa.confidence import CALIBRATION_FILE
+
+    result = run(
+        split=args.split, presets=args.presets, per_family=args.per_family, out=args.out,
+        calibrate_to=CALIBRATION_FILE if args.calibrate else None,
+    )  # fmt: skip
+    print(result["markdown"])
+    if "calibration" in result:
+        print("unknown_below:", result["calibration"]["unknown_below"])
+
+
+if __name__ == "__main__":
+    main()
