@@ -86,6 +86,16 @@ def register(app: typer.Typer) -> None:
                 "after changes), dev (0-2) or calibration (10-11)."
             ),
         ] = "report",
+        qa_http: Annotated[
+            bool,
+            typer.Option(
+                "--qa-http",
+                help="With --qa: as a user gets it (benchmarks/qa_http.py): frames uploaded "
+                "over HTTP into a fresh stack per scenario, the persisted object index, /ask "
+                "over HTTP; --qa-split fresh50 (50-52, the default), fresh60 (60-62) or "
+                "calibration (10-11).",
+            ),
+        ] = False,
     ) -> None:
         """Table III (Town04), Table V/VI (dynamic Town05), Fig. 8 (μ region, P_sum sweep) and
         Fig. 10 (MRC vs IRC); Markdown + PNG in OUT."""
@@ -99,12 +109,20 @@ def register(app: typer.Typer) -> None:
         if perception not in ("vlm", "clean"):
             raise typer.BadParameter("must be vlm or clean", param_hint="--perception")
         console = Console()
-        from benchmarks.qa_open import SPLITS
+        if qa_http:
+            from benchmarks.qa_http import SPLITS
+
+            qa_split = "fresh50" if qa_split == "report" else qa_split  # its first block
+        else:
+            from benchmarks.qa_open import SPLITS
 
         if qa_split not in SPLITS:
             raise typer.BadParameter(f"must be one of {', '.join(SPLITS)}", param_hint="--qa-split")
         if qa:  # benchmarks/qa_open.py: per-family accuracy, confidently wrong, bootstrap CIs
-            from benchmarks.qa_open import run as run_qa
+            if qa_http:
+                from benchmarks.qa_http import run as run_qa
+            else:
+                from benchmarks.qa_open import run as run_qa
 
             with console.status("open-world QA benchmark running…") as status:
                 res = run_qa(split=qa_split, out=out, say=lambda m: status.update(m))
