@@ -472,18 +472,39 @@ class IndexObjects:
                            else None, "near": query.near, "hits": len(hits),
                            "ms": round((time.perf_counter() - t0) * 1000, 2)})  # fmt: skip
         out = []
+        sightings = self._sightings([int(h.object.id) for h in hits], window)
         for hit in hits:
-            inst = from_index(hit.object, float(hit.similarity))
-            if not _uav_ok_any(inst.uav_ids, query.uav_refs):
+            inst = _corroborate(from_index(hit.object, float(hit.similarity)), sightings)
+            if inst is None or not _uav_ok_any(inst.uav_ids, query.uav_refs):
                 continue
             if query.target is not None and not self._names(inst, query.target):
                 continue
             if query.target is None and inst.label in SCENERY:
                 continue
             out.append(inst)
-        if self.fallback is not None and query.target is not None:
-            self.fallback._fetch(query)  # evidence frames for the answer
+        if self.fallback is not None:
+            self.fallback._fetch(query)  # evidence frames (and the time span read) for the answer
         return out[: query.limit]
+
+    def _sightings(
+        self, ids: list[int], window: tuple[float, float] | None
+    ) -> dict[int, list[_Seen]]:
+        """Each hit instance's observations (frame, UAV, time) under the read's filters."""
+        from sqlalchemy import select
+
+        from services.objects.models import ObjectObservation as O
+        from services.objects.service import ObsFilter
+
+        if not ids:
+            return {}
+        flt = ObsFilter(time_window=window, uav_ids=self.uav_ids, max_round=self.max_round)
+        stmt = flt.apply(select(O.instance_id, O.frame_id, O.uav_id, O.time)).where(
+            O.instance_id.in_(ids)
+        )
+        out: dict[int, list[_Seen]] = {}
+        for iid, fid, uav, t in self.session.execute(stmt):
+            out.setdefault(int(iid), []).append(_Seen(int(fid), str(uav), float(t)))
+        return out
 
     def _names(self, inst: Instance, target: Target) -> bool:
         colour = inst.colour
@@ -493,6 +514,31 @@ class IndexObjects:
             if target_grade(target, f"{states} {phrase}".strip(), self.lex) == "strong":
                 return True
         return False
+
+
+@dataclass(frozen=True)
+class _Seen:
+    frame_id: int
+    uav_id: str
+    time: float
+
+
+def _corroborate(inst: Instance, sightings: dict[int, list[_Seen]]) -> Instance | None:
+    """The index instance without its lone sightings (:func:`_corroborated`, the rule the frame
+    path applies): a caption error fused into a real object must not add a UAV or a time."""
+    seen = sightings.get(inst.id)
+    if not seen:
+        return inst
+    kept = _corroborated(seen)  # type: ignore[arg-type]
+    if not kept:
+        return None
+    if len(kept) == len(seen):
+        return inst
+    inst.uav_ids = sorted({s.uav_id for s in kept})
+    inst.intervals = merge_intervals([s.time for s in kept])
+    inst.frame_ids = list(dict.fromkeys(s.frame_id for s in kept))
+    inst.observations = len(kept)
+    return inst
 
 
 def _uav_ok_any(uav_ids: Sequence[str], refs: Sequence[str]) -> bool:
