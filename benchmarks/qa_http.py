@@ -46,7 +46,7 @@ SPLITS = {
     "dev": [0, 1, 2], "calibration": [10, 11], "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
 }  # fmt: skip
 BATCH = 100
-PORT_BASE = 18100  # this session's port range (181xx)
+PORT_BASE = 18100  # this session's port range (181xx); --port-base for a second run beside it
 
 
 def _frame_body(frame: Any, cam: Any) -> dict[str, Any]:
@@ -111,7 +111,7 @@ def ask_all(
         rows.append({
             "preset": preset, "seed": seed, "family": q.family, "style": q.style,
             "question": q.question, "type": pred["type"], "answer": pred["answer"],
-            "correct": bool(ok), "would_be_correct": bool(would),
+            "correct": bool(ok), "would_be_correct": bool(would), "withheld": bool(guess),
             "confidence": pred.get("confidence"), "raw": guess.get("raw", pred.get("confidence")),
             "ms": round(ms, 2), "expected": q.expected,
         })  # fmt: skip
@@ -145,7 +145,7 @@ def run_seed(
     )
     questions = make_open_questions(scenario, seed=seed, per_family=per_family)
     tmp = Path(tempfile.mkdtemp(prefix="laqa-qa-http-"))
-    port = PORT_BASE + 2 * (slot % 40)
+    port = slot
     settings = demo_settings(
         tmp / "data", port=port, milvus_port=port + 1, auth_enabled=False,
         milvus_collection_prefix="qh" + uuid.uuid4().hex[:8],
@@ -164,9 +164,25 @@ def run_seed(
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict[str, Any]]:
+    """Rows of a calibrating run (every answer withheld) as the refitted map and threshold
+    would have answered them: a withheld answer at or above the threshold is given."""
+    import numpy as np
+
+    out = []
+    for r in rows:
+        cal = round(float(np.interp(float(r["raw"] or 0.0), table["raw"], table["calibrated"])), 4)
+        if r["withheld"] and cal >= table["unknown_below"]:
+            out.append({**r, "type": "answered", "correct": r["would_be_correct"]})
+        else:
+            out.append({**r, "type": "unknown"})
+    return out
+
+
 def run(
     *, split: str, presets: list[str] | None = None, per_family: int = 5,
     out: Path | None = None, calibrate_to: Path | None = None, say: Any = print,
+    port_base: int = PORT_BASE, withheld: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """One split over HTTP; returns the summary (JSON / Markdown under ``out``)."""
     os.environ["LAQA_RATE_LIMIT_PER_MINUTE"] = "0"  # measure answers, not the limiter
@@ -178,8 +194,8 @@ def run(
     for preset in presets:
         for seed in seeds:
             r, info = run_seed(
-                preset, seed, slot=slot, per_family=per_family,
-                calibrating=calibrate_to is not None, say=say,
+                preset, seed, slot=port_base + 2 * slot, per_family=per_family,
+                calibrating=withheld or calibrate_to is not None, say=say,
             )  # fmt: skip
             slot += 1
             rows += r
@@ -189,11 +205,14 @@ def run(
         "split": split, "seeds": seeds, "presets": presets, "path": "http+object-index",
         "scenarios": scenarios, "load_avg": [round(v, 2) for v in os.getloadavg()], **summary,
     }  # fmt: skip
-    if calibrate_to is not None:
-        result["calibration"] = calibrate(rows, calibrate_to)
     md = markdown(summary, split, seeds, presets).replace("(extractive", "(HTTP, object index")
     if calibrate_to is not None:
-        md += "\n\n(calibrating: every answer withheld; accuracy above counts no answer.)"
+        result["calibration"] = table = calibrate(rows, calibrate_to)
+        rows = at_threshold(rows, table)
+        result["at_threshold"] = summarise(rows)
+        md = markdown(result["at_threshold"], split, seeds, presets).replace(
+            "(extractive", f"(HTTP, object index; refitted threshold {table['unknown_below']}"
+        )
     result["markdown"] = md
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -204,6 +223,27 @@ def run(
     return result
 
 
+def rescore(path: Path, table: dict[str, Any], out: Path | None = None) -> dict[str, Any]:
+    """A ``--withheld`` run's rows as the service answers them with ``table`` (its map and
+    threshold, applied exactly as ``confidence.finalise`` does)."""
+    data = json.loads(path.read_text())
+    rows = at_threshold(data["rows"], table)
+    summary = summarise(rows)
+    md = markdown(summary, data["split"], data["seeds"], data["presets"]).replace(
+        "(extractive", f"(HTTP, object index, threshold {table['unknown_below']}"
+    )
+    result = {**{k: data[k] for k in ("split", "seeds", "presets", "path", "scenarios")},
+              "load_avg": data.get("load_avg"), "threshold": table["unknown_below"],
+              "fitted_on": table.get("fitted_on"), **summary, "markdown": md}  # fmt: skip
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"qa_http_{data['split']}.json").write_text(
+            json.dumps({**result, "rows": rows}, indent=1, default=str)
+        )
+        (out / f"qa_http_{data['split']}.md").write_text(md + "\n")
+    return result
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--split", choices=sorted(SPLITS), required=True)
@@ -211,14 +251,32 @@ def main() -> None:
     ap.add_argument("--per-family", type=int, default=5)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     ap.add_argument("--calibrate", action="store_true", help="refit confidence on this split")
+    ap.add_argument(
+        "--withheld",
+        action="store_true",
+        help="ask as --calibrate does (every answer withheld with its raw score) "
+        "and apply the shipped calibration table to the rows afterwards",
+    )
+    ap.add_argument("--port-base", type=int, default=PORT_BASE)
+    ap.add_argument(
+        "--rescore",
+        type=Path,
+        default=None,
+        help="a --withheld run's JSON: score it with services/qa/calibration.json",
+    )
     args = ap.parse_args()
     if args.calibrate and args.split != "calibration":
         ap.error("--calibrate fits on the calibration split only")
     from services.qa.confidence import CALIBRATION_FILE
 
+    if args.rescore is not None:
+        result = rescore(args.rescore, json.loads(CALIBRATION_FILE.read_text()), args.out)
+        print(result["markdown"])
+        return
     result = run(
         split=args.split, presets=args.presets, per_family=args.per_family, out=args.out,
-        calibrate_to=CALIBRATION_FILE if args.calibrate else None,
+        calibrate_to=CALIBRATION_FILE if args.calibrate else None, port_base=args.port_base,
+        withheld=args.withheld,
     )  # fmt: skip
     print(result["markdown"])
     if "calibration" in result:

@@ -159,7 +159,7 @@ def calibrate(rows: list[dict[str, Any]], path: Path) -> dict[str, Any]:
     raw = np.array([float(r["raw"] or 0.0) for r in rows])
     ok = np.array([float(r["would_be_correct"]) for r in rows])
     iso = IsotonicRegression(y_min=0.0, y_max=1.0, out_of_bounds="clip").fit(raw, ok)
-    cal = iso.predict(raw)
+    cal = np.round(iso.predict(raw), 4)  # as the service rounds it (confidence.calibrated)
     best = (1.0, -1.0)
     for t in sorted(set(np.round(cal, 4))) + [1.01]:
         answered = cal >= t

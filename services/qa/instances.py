@@ -479,12 +479,25 @@ class IndexObjects:
                 continue
             if query.target is not None and not self._names(inst, query.target):
                 continue
-            if query.target is None and inst.label in SCENERY:
+            if query.target is None and self._scenery(inst, sightings.get(inst.id)):
                 continue
             out.append(inst)
         if self.fallback is not None:
             self.fallback._fetch(query)  # evidence frames (and the time span read) for the answer
         return out[: query.limit]
+
+    def _scenery(self, inst: Instance, seen: list[_Seen] | None) -> bool:
+        """Not a "thing seen" for describe / near answers, as the frame path decides: a generic
+        word or a place ("street", "junction"); a phrase the lexicon does not know counts as a
+        thing only when a detector boxed it (captions name paths and kerbs, detectors do not)."""
+        if inst.label in SCENERY:
+            return True
+        found = self.lex.mentions(inst.label)
+        if found:
+            m = found[0]
+            generic = m.entity.label == m.entity.category
+            return (generic or m.entity.label in SCENERY) and not state_words(m.attributes)
+        return seen is not None and all(s.source == "caption" for s in seen)
 
     def _sightings(
         self, ids: list[int], window: tuple[float, float] | None
@@ -498,12 +511,12 @@ class IndexObjects:
         if not ids:
             return {}
         flt = ObsFilter(time_window=window, uav_ids=self.uav_ids, max_round=self.max_round)
-        stmt = flt.apply(select(O.instance_id, O.frame_id, O.uav_id, O.time)).where(
+        stmt = flt.apply(select(O.instance_id, O.frame_id, O.uav_id, O.time, O.source)).where(
             O.instance_id.in_(ids)
         )
         out: dict[int, list[_Seen]] = {}
-        for iid, fid, uav, t in self.session.execute(stmt):
-            out.setdefault(int(iid), []).append(_Seen(int(fid), str(uav), float(t)))
+        for iid, fid, uav, t, src in self.session.execute(stmt):
+            out.setdefault(int(iid), []).append(_Seen(int(fid), str(uav), float(t), str(src)))
         return out
 
     def _names(self, inst: Instance, target: Target) -> bool:
@@ -521,6 +534,7 @@ class _Seen:
     frame_id: int
     uav_id: str
     time: float
+    source: str = "caption"
 
 
 def _corroborate(inst: Instance, sightings: dict[int, list[_Seen]]) -> Instance | None:
