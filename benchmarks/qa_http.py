@@ -172,7 +172,9 @@ def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict
     out = []
     for r in rows:
         cal = round(float(np.interp(float(r["raw"] or 0.0), table["raw"], table["calibrated"])), 4)
-        if r["withheld"] and cal >= table["unknown_below"]:
+        if r["type"] != "unknown":  # calibrated 1.0: answered even at min_confidence 1.0
+            out.append(r)
+        elif r["withheld"] and cal >= table["unknown_below"]:
             out.append({**r, "type": "answered", "correct": r["would_be_correct"]})
         else:
             out.append({**r, "type": "unknown"})

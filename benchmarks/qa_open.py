@@ -174,8 +174,10 @@ def calibrate(rows: list[dict[str, Any]], path: Path) -> dict[str, Any]:
         "fitted_on": sorted({(r["preset"], r["seed"]) for r in rows}),
         "n": len(rows),
         "target_confidently_wrong": TARGET_CONFIDENTLY_WRONG,
+        "feasible": best[1] > 0,  # some threshold answers anything within the target
     }
-    path.write_text(json.dumps(table, indent=1) + "\n")
+    if table["feasible"]:  # an "answer nothing" threshold is reported, never shipped
+        path.write_text(json.dumps(table, indent=1) + "\n")
     return table
 
 

@@ -56,3 +56,11 @@ def test_nadir_boxes_travel_as_boxes() -> None:
     body = _frame_body(frame, SimpleNamespace(panoramic=False))
     assert body["detections"] == [{"label": "car", "box": [10, 20, 30, 40]}]
     assert body["pose"] == [1, 2, 50, 0, 0, 0] and body["caption"] == "a red car"
+
+
+def test_a_refit_with_no_feasible_threshold_is_not_written(tmp_path) -> None:
+    """One score for all, 20 % of it wrong: only "answer nothing" meets the target."""
+    rows = [{**r, "raw": 0.9, "would_be_correct": i % 5 != 0} for i, r in enumerate(_rows())]
+    table = calibrate(rows, tmp_path / "cal.json")
+    assert not table["feasible"] and table["unknown_below"] > 1.0
+    assert not (tmp_path / "cal.json").exists()

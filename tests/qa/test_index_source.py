@@ -58,3 +58,23 @@ def test_an_update_after_a_search_is_searchable(indexed):
     indexed.upload([("uav-03", 2, 300.0, (50.0, 50.0, 40.0), "A white ambulance on a road.")],
                    start_index=100)  # fmt: skip
     assert [h.object.label for h in find("ambulance")] == ["ambulance"]
+
+
+def test_describe_over_the_index_names_things_not_places(indexed):
+    """The window's frames are read (no "no frame I read" refusal) and places stay out."""
+    ans = _ask(indexed, "What did UAV 1 see around t = 11 s?", min_confidence=0)
+    assert ans.type == "describe", ans.answer
+    names = {o.label for o in ans.objects}
+    assert any("fire" in n for n in names)
+    assert not names & {"intersection", "road"}  # places, as on the frame path
+
+
+def test_a_lone_sighting_adds_no_uav_to_an_index_instance(indexed):
+    """The frame path's corroboration rule on index instances: uav-03's one frame of the
+    ambulance that uav-01 saw in four is taken for a caption error."""
+    rows = [("uav-01", 2, 300.0 + i, (50.0 + i, 50.0, 40.0), "A white ambulance on a road.")
+            for i in range(4)]  # fmt: skip
+    rows.append(("uav-03", 2, 302.5, (52.0, 51.0, 40.0), "A white ambulance on a road."))
+    indexed.upload(rows, start_index=100)
+    which = _ask(indexed, "Which drones saw the ambulance?", min_confidence=0)
+    assert which.uav_ids == ["uav-01"], which.answer
