@@ -231,8 +231,10 @@ def rescore(path: Path, table: dict[str, Any], out: Path | None = None) -> dict[
     data = json.loads(path.read_text())
     rows = at_threshold(data["rows"], table)
     summary = summarise(rows)
-    md = markdown(summary, data["split"], data["seeds"], data["presets"]).replace(
-        "(extractive", f"(HTTP, object index, threshold {table['unknown_below']}"
+    md = (
+        markdown(summary, data["split"], data["seeds"], data["presets"])
+        .replace("(extractive", f"(HTTP, object index, threshold {table['unknown_below']}")
+        .replace("(in process, small memory)", "(over HTTP, client side, small memory)")
     )
     result = {**{k: data[k] for k in ("split", "seeds", "presets", "path", "scenarios")},
               "load_avg": data.get("load_avg"), "threshold": table["unknown_below"],
