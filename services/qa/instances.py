@@ -539,11 +539,15 @@ class _Seen:
 
 def _corroborate(inst: Instance, sightings: dict[int, list[_Seen]]) -> Instance | None:
     """The index instance without its lone sightings (:func:`_corroborated`, the rule the frame
-    path applies): a caption error fused into a real object must not add a UAV or a time."""
+    path applies) and, once a detector placed it, without the UAVs that only captioned it: a
+    caption error fused into a real object must not add a UAV or a time."""
     seen = sightings.get(inst.id)
     if not seen:
         return inst
     kept = _corroborated(seen)  # type: ignore[arg-type]
+    located = {s.uav_id for s in kept if s.source != "caption"}
+    if located:  # a detector placed it: a UAV that only ever captioned it is a caption error
+        kept = [s for s in kept if s.uav_id in located]
     if not kept:
         return None
     if len(kept) == len(seen):
