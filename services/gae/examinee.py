@@ -61,7 +61,7 @@ def outcome_from_agent(result: Any) -> RunOutcome:
         "time": getattr(result, "time", None),
         "text": getattr(result, "answer", ""),
         "match": _match_grade(trace),
-        "support": _support(result, evidence, checked=_corroboration(trace)),
+        "support": _support(result, evidence, checked=_corroboration(trace), views=_views(trace)),
     }
     return RunOutcome(answer=answer, evidence=evidence, rounds=rounds)
 
@@ -80,6 +80,14 @@ def _corroboration(trace: Sequence[Any]) -> dict[int, str] | None:
     return out if seen else None
 
 
+def _views(trace: Sequence[Any]) -> dict[int, int] | None:
+    """Independent views per supporting sighting (:mod:`services.gae.support`), if counted."""
+    for step in trace:
+        if isinstance(step, dict) and step.get("step") == "independent_views":
+            return {int(k): int(v) for k, v in (step.get("views") or {}).items()}
+    return None
+
+
 def _match_grade(trace: Sequence[Any]) -> str | None:
     """How well the evidence named the asked entity ("strong" / "weak"), when the agent says."""
     for step in reversed(trace):
@@ -89,7 +97,11 @@ def _match_grade(trace: Sequence[Any]) -> str | None:
 
 
 def _support(
-    result: Any, ids: Sequence[int], *, checked: dict[int, str] | None = None
+    result: Any,
+    ids: Sequence[int],
+    *,
+    checked: dict[int, str] | None = None,
+    views: dict[int, int] | None = None,
 ) -> list[dict[str, Any]]:
     """Where, when and by whom the supporting frames were taken (from the memory, not the model),
     and whether each sighting is *verified*.
@@ -101,9 +113,13 @@ def _support(
     supporting frame saw the same spot (within ``NEIGHBOUR_RADIUS_M``). The agent checks at
     most a few sightings against their neighbours; when it refuted those and answered from the
     unchecked rest, a lone unchecked sighting is as likely a caption error as the ones it
-    refuted, and is not verified.
+    refuted, and is not verified. On top of that, when ``views`` were counted, a sighting is
+    verified only with ``MIN_VIEWS`` independent views (:mod:`services.gae.support`): frames of
+    one flight segment vouch for each other as readily for a persistent hallucination as for a
+    real thing. ``corroborated`` keeps the verdict without that standard, ``views`` the count.
     """
     from services.gae.sightings import NEIGHBOUR_RADIUS_M
+    from services.gae.support import MIN_VIEWS
 
     wanted = set(ids)
     out = []
@@ -126,7 +142,11 @@ def _support(
             for o in out
         )
         verdict = None if checked is None else checked.get(s["id"])
-        s["verified"] = checked is None or verdict in ("confirmed", "uncontradicted") or vouched
+        s["corroborated"] = checked is None or verdict in ("confirmed", "uncontradicted") or vouched
+        s["verified"] = s["corroborated"]
+        if views is not None:
+            s["views"] = views.get(s["id"], 1)
+            s["verified"] = s["corroborated"] and s["views"] >= MIN_VIEWS
     return out
 
 
@@ -236,6 +256,7 @@ def agent_answer_fn(
     ``llm_max_tokens`` is each model call's reply budget, as for ``/ask``
     (``qa_llm_max_tokens``; None: the backend's own budget).
     """
+    from services.gae.support import independent_views
     from services.memory.retriever import MemoryRetriever
     from services.memory.schemas import MemoryFilter
     from services.qa.agent import answer_question
@@ -247,7 +268,7 @@ def agent_answer_fn(
     )
 
     def answer(text: str) -> Any:
-        return answer_question(
+        result = answer_question(
             retriever,
             text,
             backend=backend,  # type: ignore[arg-type]
@@ -258,6 +279,10 @@ def agent_answer_fn(
             max_attempts=max_attempts,
             llm_max_tokens=llm_max_tokens,
         )
+        views = independent_views(retriever, text, result)
+        if views:
+            result.trace.append({"step": "independent_views", "views": views})
+        return result
 
     return answer
 

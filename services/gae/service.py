@@ -37,7 +37,8 @@ from services.jobs import service as jobs
 from services.jobs.service import utcnow
 
 JOB_KIND = "gae_exam"
-CACHE_VERSION = 3  # 2: content-judged verdicts, things-first examiner; 3: verified M0 sightings
+CACHE_VERSION = 4  # 2: content-judged verdicts, things-first examiner; 3: verified M0 sightings;
+# 4: M0 sightings need independent views (services.gae.support)
 ProgressFn = Callable[[int, int], None]
 
 

@@ -98,14 +98,18 @@ def _spaced(w: World, uav: str, captions: list[str], *, x0: float, target: str, 
 
 @pytest.fixture
 def quality_world(settings, embedder) -> World:  # noqa: ANN001
-    """M0 = uav-m's street; uav-a flies it again, uav-b sees four novel objects far away,
-    uav-c sees M0's kinds of things (a red car, a bus) 3 km from M0's."""
+    """M0 = uav-m's street (flown twice); uav-a flies it again, uav-b sees four novel objects
+    far away, uav-c sees M0's kinds of things (a red car, a bus) 3 km from M0's."""
     from tests.gae.world import make_world
 
     w = make_world(settings, embedder)
     for u in ("uav-m", "uav-a", "uav-b", "uav-c"):
         w.add_uav(u)
     _spaced(w, "uav-m", M0_CAPTIONS, x0=0.0, target="global", rnd=0)
+    # a second pass over the same street, 100 s later: every M0 sighting has two independent
+    # views (services.gae.support), the standard for M0 to *know* a thing
+    for i, c in enumerate(M0_CAPTIONS):
+        w.ingest("uav-m", [c], target="global", round_id=0, start_index=100 + 10 * i, x0=200.0 * i)
     _spaced(w, "uav-a", M0_CAPTIONS, x0=0.0, target="candidate", rnd=1)
     _spaced(w, "uav-b", NOVEL_CAPTIONS, x0=5000.0, target="candidate", rnd=1)
     caps_c = ["A red car parked on the road.", "A bus on the road next to a red car."]

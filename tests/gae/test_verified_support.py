@@ -75,3 +75,22 @@ def test_unverified_sightings_elsewhere_are_not_knowledge() -> None:
     # records from before the flag existed keep their verdicts
     old = [{k: v for k, v in far_lone[0].items() if k != "verified"}]
     assert judge_exam("where", key, {**where, "support": old}) == "other_instance"
+
+
+def test_a_persistent_caption_error_is_one_view_not_many() -> None:
+    """Frames of one flight segment vouch for each other: views need another UAV or time."""
+    from services.gae.support import MIN_VIEWS, count_views
+
+    segment = [("uav-03", 40.0 + 0.1 * i) for i in range(20)]  # 2 s of 10-Hz frames
+    assert count_views(segment) == 1
+    assert count_views([*segment, ("uav-03", 52.0)]) == 2  # a later stretch of the pass
+    assert count_views([*segment, ("uav-07", 40.5)]) == 2  # another UAV at the same place
+    pair = [_ev(1, "uav-02", 330.0, 450.0, 19.5), _ev(2, "uav-02", 333.0, 450.0, 19.4)]
+    result = _result(pair, [1, 2], None)
+    result.trace.append({"step": "independent_views", "views": {1: 1, 2: MIN_VIEWS}})
+    support = outcome_from_agent(result).answer["support"]
+    # both frames vouch for each other (corroborated), but only one has two independent views
+    assert [s["corroborated"] for s in support] == [True, True]
+    assert [(s["views"], s["verified"]) for s in support] == [(1, False), (MIN_VIEWS, True)]
+    yes = {"yes_no": True, "match": "strong", "support": support[:1]}
+    assert judge_exam("yes_no", {"yes_no": True, "position": [0.0, 0.0]}, yes) == "wrong"
