@@ -15,6 +15,7 @@ live in :mod:`benchmarks.town05`.
 
 from __future__ import annotations
 
+import os
 import tempfile
 import threading
 import time
@@ -73,6 +74,32 @@ class CachedEncoder:
         return getattr(self.inner, name)
 
 
+def bench_embedding_cache() -> Path | None:
+    """Where benchmark runs keep caption vectors: ``$LAQA_BENCH_EMBEDDING_CACHE`` (``off``:
+    none), default ``~/.cache/laqa/bench-embeddings.sqlite``.
+
+    A Town05 trial has ≈ 11k distinct captions in 14k frames and embedding them was most of
+    its time; every rerun of a seed (``--quick``'s seeds 0–2, a development seed) and ≈ 30 %
+    of a fresh seed's captions were embedded before. The vectors are the same model's, stored
+    as float32 (:mod:`services.embedding.cache`), so what a trial measures does not change.
+    """
+    raw = os.environ.get("LAQA_BENCH_EMBEDDING_CACHE", "~/.cache/laqa/bench-embeddings.sqlite")
+    return None if raw.strip().lower() in ("", "off") else Path(raw).expanduser()
+
+
+def _embedder_settings(cache: Path | None) -> Any:
+    """The product's settings with the product's SQL caption cache on ``cache`` (or none)."""
+    s = get_settings().model_copy(update={"embedding_cache": "off"})
+    if cache is None:
+        return s
+    from services.db.migrate import upgrade
+
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    url = f"sqlite:///{cache}"
+    upgrade(url)
+    return s.model_copy(update={"embedding_cache": "sql", "database_url": url})
+
+
 @dataclass
 class Env:
     """What every trial shares: one Milvus Lite server, one embedding model, a work dir."""
@@ -83,7 +110,9 @@ class Env:
     _server: Any = None
 
     @classmethod
-    def start(cls, work: Path | None = None) -> Env:
+    def start(cls, work: Path | None = None, *, embedding_cache: Path | None = None) -> Env:
+        """Start Milvus Lite and the embedder; ``embedding_cache`` (default
+        :func:`bench_embedding_cache`) keeps caption vectors across runs."""
         from services.embedding import get_embedder
         from services.memory.server import MilvusLiteServer, free_port
 
@@ -94,7 +123,7 @@ class Env:
         # The product's embedder, torch threads included (``torch_threads``, 1 by default):
         # a bare ``Embedder()`` kept torch's 2 spin-waiting threads, 16 vs 25 captions/s at
         # load 9-11 on the shared 2-core host (docs/reproducing-the-paper.md, campus cost).
-        s = get_settings().model_copy(update={"embedding_cache": "off"})
+        s = _embedder_settings(embedding_cache or bench_embedding_cache())
         return cls(
             work=root,
             milvus_uri=server.uri,
