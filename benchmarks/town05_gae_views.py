@@ -13,7 +13,9 @@ same answers; the rest of the trial is shared. Per seed:
   accuracy, needs-aggregation accuracy, and MemCen's gain over Remember there.
 
 ``python -m benchmarks.town05_gae_views --seeds 100-102`` (development seeds only: the
-confirmatory blocks are refused).
+confirmatory blocks are refused). ``--captions`` only checks the standard on M0's captions
+against the simulator's ground truth (no trial, ≈ 40 s a seed): the share of M0's mentions of
+present objects, and of hallucinated ones, that have two independent views.
 """
 
 from __future__ import annotations
@@ -110,6 +112,57 @@ def one_seed(env: Any, seed: int) -> dict[str, Any]:
     }
 
 
+def caption_views(seed: int) -> dict[str, Any]:
+    """Per mention of a thing in M0's captions: does it have ``MIN_VIEWS`` independent views
+    (M0's mentions of that name within the judge's radius)? Split by ground truth: a mention
+    is *present* when its frame observes an object of that class, else a caption error
+    (hallucination, or a confusion naming a look-alike). Ground truth, for this report only."""
+    from collections import defaultdict
+
+    from benchmarks.trial_steps import simulate_fleet
+    from services.gae.sightings import PLACE_CATEGORY, things_in
+    from services.gae.support import MIN_VIEWS, count_views
+    from services.qa.lexicon import default_lexicon
+    from services.qa.scoring import WHERE_RADIUS_M
+
+    lex = default_lexicon()
+    sc, frames, _, m0 = simulate_fleet(
+        "town05", seed, n_uavs=10, frames_per_uav=None, platform_caps=None, m0_size=3,
+        perception="vlm",
+    )  # fmt: skip
+    label = {o.id: o.label for o in sc.objects}
+    seen: dict[tuple[str, int], set[str]] = defaultdict(set)
+    for ob in sc.observations:
+        if ob.visible or ob.occluded:
+            seen[(ob.uav_id, ob.frame_index)].add(label[ob.object_id])
+    by_name: dict[str, list[tuple[str, float, float, float, bool]]] = defaultdict(list)
+    for u in m0:
+        for f in frames[u]:
+            for m in things_in(f.caption, lex):
+                if m.entity.category == PLACE_CATEGORY:
+                    continue
+                name = f"{m.colour} {m.entity.label}" if m.colour else m.entity.label
+                there = seen[(f.uav_id, f.index)]
+                real = name in there or any(lab.endswith(" " + name) for lab in there)
+                by_name[name].append((f.uav_id, f.time, f.pose[0], f.pose[1], real))
+    tally = {True: [0, 0], False: [0, 0]}
+    for rows in by_name.values():
+        xy = np.array([(r[2], r[3]) for r in rows])
+        for _, _, x, y, real in rows:
+            near = np.hypot(xy[:, 0] - x, xy[:, 1] - y) <= WHERE_RADIUS_M
+            views = count_views([(rows[j][0], rows[j][1]) for j in np.flatnonzero(near)])
+            tally[real][0] += 1
+            tally[real][1] += views >= MIN_VIEWS
+    return {
+        "seed": seed,
+        "m0": m0,
+        "present_mentions": tally[True][0],
+        "present_kept": tally[True][1] / max(tally[True][0], 1),
+        "error_mentions": tally[False][0],
+        "error_kept": tally[False][1] / max(tally[False][0], 1),
+    }
+
+
 def summary_md(results: list[dict[str, Any]]) -> str:
     """Means with 95 % bootstrap intervals over the seeds, old vs new standard."""
 
@@ -148,8 +201,8 @@ def summary_md(results: list[dict[str, Any]]) -> str:
         ),
         (
             "mean QoM of candidates",
-            [float(np.mean(list(r["qom_old"].values()))) for r in results],
-            [float(np.mean(list(r["qom_new"].values()))) for r in results],
+            [float(np.mean([r["qom_old"][u] for u in r["delta"]])) for r in results],
+            [float(np.mean([r["qom_new"][u] for u in r["delta"]])) for r in results],
         ),
     ]
     for name, a, b in pairs:
@@ -174,11 +227,18 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="100-102", help="a-b, inclusive (development seeds)")
     ap.add_argument("--out", default="benchmarks/results/town05_gae_views")
+    ap.add_argument("--captions", action="store_true", help="caption-level check only")
     args = ap.parse_args(argv)
     a, _, b = args.seeds.partition("-")
     seeds = list(range(int(a), int(b or a) + 1))
     if set(seeds) & set(CONFIRM_SEEDS):
         raise SystemExit("confirmatory seeds (benchmarks/prereg.md) are not for development")
+    if args.captions:
+        rows = [caption_views(seed) for seed in seeds]
+        Path(args.out + "_captions.json").write_text(json.dumps(rows, indent=1))
+        for key in ("present_kept", "error_kept"):
+            print(key, bootstrap_interval([r[key] for r in rows]).pct(), flush=True)
+        return
     env = Env.start()
     results: list[dict[str, Any]] = []
     try:
