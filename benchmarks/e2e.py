@@ -92,11 +92,16 @@ def _embedder_settings(cache: Path | None) -> Any:
     s = get_settings().model_copy(update={"embedding_cache": "off"})
     if cache is None:
         return s
+    import fcntl
+
     from services.db.migrate import upgrade
 
     cache.parent.mkdir(parents=True, exist_ok=True)
     url = f"sqlite:///{cache}"
-    upgrade(url)
+    # runs started together must not migrate one file at once (alembic's batch copy races)
+    with open(cache.with_name(cache.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        upgrade(url)
     return s.model_copy(update={"embedding_cache": "sql", "database_url": url})
 
 
