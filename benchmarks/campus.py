@@ -14,23 +14,35 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks.e2e import Env, Trial, run_trial, score_memory
-from benchmarks.prereg import SeedBlockRefused, git_commit
-from benchmarks.stats import CONFIRM_SEEDS, bootstrap_interval, holm, paired_greater
+from benchmarks.campus_setup import (
+    CAMPUS_SEEDS,
+    L_K,
+    PILOT_RATIO,
+    CampusConfig,
+    Say,
+    campus_trial,
+    candidates_of,
+    check_campus_seeds,
+    env_run,
+    header_line,
+    run_seeds,
+)
+from benchmarks.e2e import Env, score_memory
+from benchmarks.stats import bootstrap_interval, holm, paired_greater
 from benchmarks.town05 import two_timescale
 from demo.evaluation import MethodResult
 
-Say = Callable[[str], None]
+__all__ = [  # the shared setup, re-exported for callers of the Table VII module
+    "CAMPUS_SEEDS", "L_K", "PILOT_RATIO", "CampusConfig", "Say", "campus_trial",
+    "candidates_of", "check_campus_seeds", "env_run", "run_table7", "table7_md",
+]  # fmt: skip
 
 CAMPUS_METHODS = (
     ("Remember", "remember"),
@@ -46,100 +58,11 @@ PAPER_TABLE7 = {  # accuracy, YES/NO, Where (%), sum QoM, uploads, sum rate (Mbi
     "FairCen": (62.00, 72.5, 51.5, 0.310, 1.30, 36.63),
     "MemCen": (88.50, 98.0, 79.0, 0.990, 1.90, 25.65),
 }
-CAMPUS_SEEDS = range(7200, 7300)
 TABLE7_BLOCK = range(7200, 7220)
 FIG14_BLOCK = range(7220, 7240)
 TABLE7_ALL_BLOCK = range(7240, 7260)  # --campus-candidates all (prereg.md, addendum)
-L_K = 5  # §VI: "the physical three-UAV setting with L_k = 5"
-PILOT_RATIO = 0.10  # §VI: 10 % random sampling when no onboard key frames
-TRAJ_RADIUS_M = 5.0
-SEMANTIC_THRESHOLD = 0.9
 MIN_TRIALS_H7 = 7  # 4 one-sided tests under Holm: 4 · 2⁻ⁿ < 0.05 needs n ≥ 7
 MARGIN_POINTS = 12.0
-
-
-@dataclass
-class CampusConfig:
-    """One campus run: trials, first seed, flight length, the confirmatory switch."""
-
-    seeds: int = 20
-    first_seed: int = 0
-    frames: int | None = None  # per UAV; None: the preset's 2,000 (200 s at 10 Hz)
-    confirm: bool = False
-    perception: str = "vlm"
-    candidates: str = "others"  # "others": the UAVs outside M0; "all": M0's UAV too (QoM 0)
-    command: str = ""
-    git_commit: str = ""
-
-    @property
-    def seed_list(self) -> list[int]:
-        return list(range(self.first_seed, self.first_seed + self.seeds))
-
-
-def check_campus_seeds(seeds: Iterable[int], confirm: bool) -> None:
-    """Refuse the pre-registered blocks (7000–7099, 7200–7299) unless ``confirm``."""
-    hit = sorted(set(seeds) & (set(CONFIRM_SEEDS) | set(CAMPUS_SEEDS)))
-    if hit and not confirm:
-        raise SeedBlockRefused(
-            f"seeds {hit[0]}–{hit[-1]} belong to a pre-registered confirmatory block "
-            "(7000–7099, campus 7200–7299; benchmarks/prereg.md); development runs may not use "
-            "them. Pass --confirm for the confirmatory run."
-        )
-
-
-def campus_trial(
-    env: Env, seed: int, config: CampusConfig, *, m0: Sequence[str] | None = None, say: Say
-) -> Trial:
-    """A campus trial under the pre-registered protocol; M0 drawn (one UAV) unless given."""
-    return run_trial(
-        env,
-        preset="campus",
-        seed=seed,
-        n_uavs=3,
-        frames_per_uav=config.frames,
-        m0_size=1,
-        m0=m0,
-        questions_per_uav=L_K,
-        pilot_ratio=PILOT_RATIO,
-        pilot_sampling="random",
-        question_set="field",
-        perception=config.perception,
-        progress=say,
-    )
-
-
-def candidates_of(trial: Trial, which: str = "others") -> Trial:
-    """The trial restricted to the UAVs outside M0 (``"others"``), or all of them (``"all"``:
-    as the paper's Fig. 14, which lists QoM 0 for the UAV whose memory is M0)."""
-    if which == "all":
-        return trial
-    return replace(trial, ids=[u for u in trial.ids if u not in trial.m0])
-
-
-def _env_run(
-    out_dir: Path, config: CampusConfig, body: Callable[[Env], Any], say: Say
-) -> tuple[Any, dict[str, float]]:
-    """Start the shared Milvus + embedder, run ``body``, stop; returns (result, timings)."""
-    check_campus_seeds(config.seed_list, config.confirm)
-    config.git_commit = git_commit()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix="campus-bench-"))
-    timings = {"load_avg_1min_start": os.getloadavg()[0]}
-    t0 = time.perf_counter()
-    env = Env.start(work)
-    timings["stack_start_s"] = time.perf_counter() - t0
-    try:
-        res = body(env)
-    finally:
-        env.stop()
-        shutil.rmtree(work, ignore_errors=True)
-    timings["total_s"] = time.perf_counter() - t0
-    timings["captions_embedded"] = float(env.encoder.stats["encoded"])
-    timings["caption_lookups"] = float(env.encoder.stats["texts"])
-    timings["embedding_s"] = env.encoder.stats["encode_s"]
-    timings["load_avg_1min_end"] = os.getloadavg()[0]
-    say(f"campus bench done in {timings['total_s'] / 60:.1f} min")
-    return res, timings
 
 
 # ------------------------------------------------------------------------------------------
@@ -149,8 +72,7 @@ def _env_run(
 
 def table7_trial(env: Env, seed: int, config: CampusConfig, say: Say) -> dict[str, Any]:
     """One Table VII trial: every method's decision, uploads and QA on the same exam."""
-    trial = campus_trial(env, seed, config, say=say)
-    try:
+    with campus_trial(env, seed, config, say=say) as trial:
         cand = candidates_of(trial, config.candidates)
         details: list[dict[str, Any]] = []
         t0 = time.perf_counter()
@@ -169,29 +91,16 @@ def table7_trial(env: Env, seed: int, config: CampusConfig, say: Say) -> dict[st
             "details": details,
             "timings_s": dict(trial.timings_s),
         }
-    finally:
-        trial.close()
 
 
 def run_table7(out_dir: Path, config: CampusConfig, *, say: Say = print) -> dict[str, Any]:
     """Table VII over ``config.seeds`` trials; writes ``table7.md`` and ``table7.json``."""
-    trials: list[dict[str, Any]] = []
 
-    def body(env: Env) -> None:
-        for i, seed in enumerate(config.seed_list):
-            t0 = time.perf_counter()
-            trials.append(table7_trial(env, seed, config, say))
-            accs = ", ".join(
-                f"{r['name']} {100 * (r['qa_accuracy'] or 0):.0f}%" for r in trials[-1]["rows"]
-            )
-            say(
-                f"[{i + 1}/{config.seeds}] campus seed {seed} ({time.perf_counter() - t0:.0f} s, "
-                f"load {os.getloadavg()[0]:.1f}): {accs}"
-            )
-            _write_table7(out_dir, trials, config, {})
+    def progress(seed: int, trial: dict[str, Any], seconds: float) -> str:
+        accs = ", ".join(f"{r['name']} {100 * (r['qa_accuracy'] or 0):.0f}%" for r in trial["rows"])
+        return f"campus seed {seed} ({seconds:.0f} s, load {os.getloadavg()[0]:.1f}): {accs}"
 
-    _, timings = _env_run(out_dir, config, body, say)
-    return _write_table7(out_dir, trials, config, timings)
+    return run_seeds(out_dir, config, table7_trial, _write_table7, progress, say)
 
 
 def _time_line(trials: Sequence[dict[str, Any]], timings: dict[str, float]) -> list[str]:
@@ -235,18 +144,14 @@ def table7_md(
 ) -> str:
     """Table VII as Markdown: every cell mean [95 % bootstrap interval], n, the paper beside."""
     runs = _rows(trials)
+    extra = [f"perception {config.perception}", f"candidates {config.candidates}"]
     head = [
         "# Table VII (campus, paper §VI)",
         "",
-        f"Command: `{config.command or 'laqa bench --table VII'}`; commit {config.git_commit}; "
-        f"seeds {config.first_seed}–{config.first_seed + config.seeds - 1} (n fixed before "
-        f"the run: {config.seeds}); frames per UAV {config.frames or 2000}; perception "
-        f"{config.perception}; candidates {config.candidates}; "
-        f"load {timings.get('load_avg_1min_start', float('nan')):.1f} → "
-        f"{timings.get('load_avg_1min_end', float('nan')):.1f}; "
-        f"total {timings.get('total_s', float('nan')) / 60:.1f} min.",
+        header_line(config, timings, "laqa bench --table VII", extra,
+                    seeds_note=f" (n fixed before the run: {config.seeds})"),
         "",
-    ]
+    ]  # fmt: skip
     head += _time_line(trials, timings)
     if not runs:
         return "\n".join(head + ["(no trial finished)"])

@@ -18,20 +18,15 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.campus import (
-    SEMANTIC_THRESHOLD,
-    TRAJ_RADIUS_M,
-    CampusConfig,
-    Say,
-    _env_run,
-    campus_trial,
-)
+from benchmarks.campus_setup import CampusConfig, Say, campus_trial, header_line, run_seeds
 from benchmarks.e2e import Env, Trial
 from benchmarks.stats import bootstrap_interval
 from benchmarks.town05 import two_timescale
 
 ABLATION_M0 = "uav-01"
 UAVS = ("uav-01", "uav-02", "uav-03")
+TRAJ_RADIUS_M = 5.0
+SEMANTIC_THRESHOLD = 0.9
 
 
 def trajectory_overlap(
@@ -100,31 +95,23 @@ def fig14_seed(env: Env, seed: int, config: CampusConfig, say: Say) -> dict[str,
     """Three exams on one scenario (each UAV as M0) and the ablation with M0 = uav-01."""
     out: dict[str, Any] = {"seed": seed, "qom": {}, "score": {}}
     for m0 in UAVS:
-        trial = campus_trial(env, seed, config, m0=[m0], say=say)
-        try:
+        with campus_trial(env, seed, config, m0=[m0], say=say) as trial:
             cands = [u for u in trial.ids if u != m0]
             out["qom"][m0] = {u: trial.qoms[u] for u in cands}
             out["score"][m0] = {u: trial.scores[u] for u in cands}
             if m0 == ABLATION_M0:
                 out["overlap"] = overlaps(env.encoder, trial.scenario)
                 out["ablation"] = ablation(trial, out["overlap"])
-        finally:
-            trial.close()
     return out
 
 
 def run_fig14(out_dir: Path, config: CampusConfig, *, say: Say = print) -> dict[str, Any]:
     """Fig. 14 over ``config.seeds`` scenarios; writes ``fig14.md`` / ``.json`` / ``.png``."""
-    runs: list[dict[str, Any]] = []
 
-    def body(env: Env) -> None:
-        for i, seed in enumerate(config.seed_list):
-            runs.append(fig14_seed(env, seed, config, say))
-            say(f"[{i + 1}/{config.seeds}] fig14 seed {seed}: pick {runs[-1]['ablation']['pick']}")
-            _write(out_dir, runs, config, {})
+    def progress(seed: int, run: dict[str, Any], _s: float) -> str:
+        return f"fig14 seed {seed}: pick {run['ablation']['pick']}"
 
-    _, timings = _env_run(out_dir, config, body, say)
-    return _write(out_dir, runs, config, timings)
+    return run_seeds(out_dir, config, fig14_seed, _write, progress, say)
 
 
 def _matrix(runs: Sequence[dict[str, Any]], key: str) -> list[list[Any]]:
@@ -143,11 +130,7 @@ def fig14_md(
     lines = [
         "# Fig. 14 (campus, paper §VI)",
         "",
-        f"Command: `{config.command or 'laqa bench --figure 14'}`; commit {config.git_commit}; "
-        f"seeds {config.first_seed}–{config.first_seed + config.seeds - 1}; frames per UAV "
-        f"{config.frames or 2000}; load {timings.get('load_avg_1min_start', float('nan')):.1f} "
-        f"→ {timings.get('load_avg_1min_end', float('nan')):.1f}; "
-        f"total {timings.get('total_s', float('nan')) / 60:.1f} min. n = {n} scenarios.",
+        header_line(config, timings, "laqa bench --figure 14") + f" n = {n} scenarios.",
         "",
     ]
     if not runs:

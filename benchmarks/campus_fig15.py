@@ -22,7 +22,15 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.campus import CampusConfig, Say, _env_run, campus_trial, candidates_of
+from benchmarks.campus_setup import (
+    L_K,
+    CampusConfig,
+    Say,
+    campus_trial,
+    candidates_of,
+    header_line,
+    run_seeds,
+)
 from benchmarks.e2e import Env
 from benchmarks.gae_pilot_ratio import REGRET_MAX_POINTS, SPEARMAN_MIN, spearman
 from benchmarks.stats import bootstrap_interval
@@ -40,8 +48,7 @@ def _pick(cands: Sequence[str], qoms: dict[str, float]) -> str:
 
 def fig15_seed(env: Env, seed: int, config: CampusConfig, say: Say) -> dict[str, Any]:
     """One trial: the full-data reference and every (sampling, ratio, draw) exam on it."""
-    trial = campus_trial(env, seed, config, say=say)
-    try:
+    with campus_trial(env, seed, config, say=say) as trial:
         cands = candidates_of(trial).ids
         down = {u: trial.ask([*trial.m0, u])[0] for u in cands}
         best = max(down.values())
@@ -76,8 +83,6 @@ def fig15_seed(env: Env, seed: int, config: CampusConfig, say: Say) -> dict[str,
             "exams": exams,
             "timings_s": dict(trial.timings_s),
         }
-    finally:
-        trial.close()
 
 
 def summarise(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -104,13 +109,14 @@ def fig15_md(
     lines = [
         "# Fig. 15 (campus, paper §VI): pilot ratio",
         "",
-        f"Command: `{config.command or 'laqa bench --figure 15'}`; commit {config.git_commit}; "
-        f"seeds {config.first_seed}–{config.first_seed + config.seeds - 1}; frames per UAV "
-        f"{config.frames or 2000}; L_k = 5; {DRAWS} random draws per ratio and trial; "
-        f"load {timings.get('load_avg_1min_start', float('nan')):.1f} → "
-        f"{timings.get('load_avg_1min_end', float('nan')):.1f}; total "
-        f"{timings.get('total_s', float('nan')) / 60:.1f} min. n = {len(runs)} trials "
-        f"({tied} with a tied full-data reference, left out of Spearman). Reliable: mean "
+        header_line(
+            config,
+            timings,
+            "laqa bench --figure 15",
+            [f"L_k = {L_K}", f"{DRAWS} random draws per ratio and trial"],
+        )
+        + f" n = {len(runs)} trials ({tied} with a tied full-data reference, left out of "
+        "Spearman). Reliable: mean "
         f"Spearman ≥ {SPEARMAN_MIN} and mean regret ≤ {REGRET_MAX_POINTS:.0f} points.",
         "",
     ]
@@ -179,13 +185,6 @@ def _write(
 
 def run_fig15(out_dir: Path, config: CampusConfig, *, say: Say = print) -> dict[str, Any]:
     """Fig. 15 over ``config.seeds`` trials; writes ``fig15.md`` / ``.json`` / ``.png``."""
-    runs: list[dict[str, Any]] = []
-
-    def body(env: Env) -> None:
-        for i, seed in enumerate(config.seed_list):
-            runs.append(fig15_seed(env, seed, config, say))
-            say(f"[{i + 1}/{config.seeds}] fig15 seed {seed} done")
-            _write(out_dir, runs, config, {})
-
-    _, timings = _env_run(out_dir, config, body, say)
-    return _write(out_dir, runs, config, timings)
+    return run_seeds(
+        out_dir, config, fig15_seed, _write, lambda seed, _r, _s: f"fig15 seed {seed} done", say
+    )

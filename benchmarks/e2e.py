@@ -83,7 +83,8 @@ class Env:
     _server: Any = None
 
     @classmethod
-    def start(cls, work: Path | None = None) -> Env:
+    def start(cls, work: Path | None = None, *, embedding_model: str | None = None) -> Env:
+        """Milvus Lite and the product's embedder (``embedding_model``: another one, Table VIII)."""
         from services.embedding import get_embedder
         from services.memory.server import MilvusLiteServer, free_port
 
@@ -95,6 +96,8 @@ class Env:
         # a bare ``Embedder()`` kept torch's 2 spin-waiting threads, 16 vs 25 captions/s at
         # load 9-11 on the shared 2-core host (docs/reproducing-the-paper.md, campus cost).
         s = get_settings().model_copy(update={"embedding_cache": "off"})
+        if embedding_model:
+            s = s.model_copy(update={"embedding_model": embedding_model})
         return cls(
             work=root,
             milvus_uri=server.uri,
