@@ -25,7 +25,7 @@ from benchmarks.stats import CONFIRM_SEEDS
 Say = Callable[[str], None]
 Writer = Callable[[Path, list[dict[str, Any]], "CampusConfig", dict[str, float]], dict[str, Any]]
 
-CAMPUS_SEEDS = range(7200, 7300)
+CAMPUS_SEEDS = range(7200, 7400)
 L_K = 5  # §VI: "the physical three-UAV setting with L_k = 5"
 PILOT_RATIO = 0.10  # §VI: 10 % random sampling when no onboard key frames
 
@@ -49,12 +49,12 @@ class CampusConfig:
 
 
 def check_campus_seeds(seeds: Iterable[int], confirm: bool) -> None:
-    """Refuse the pre-registered blocks (7000–7099, 7200–7299) unless ``confirm``."""
+    """Refuse the pre-registered blocks (7000–7099, 7200–7399) unless ``confirm``."""
     hit = sorted(set(seeds) & (set(CONFIRM_SEEDS) | set(CAMPUS_SEEDS)))
     if hit and not confirm:
         raise SeedBlockRefused(
             f"seeds {hit[0]}–{hit[-1]} belong to a pre-registered confirmatory block "
-            "(7000–7099, campus 7200–7299; benchmarks/prereg.md); development runs may not use "
+            "(7000–7099, campus 7200–7399; benchmarks/prereg.md); development runs may not use "
             "them. Pass --confirm for the confirmatory run."
         )
 

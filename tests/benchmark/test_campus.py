@@ -21,12 +21,14 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_campus_blocks_need_confirm_and_are_preregistered() -> None:
     check_campus_seeds(range(100, 103), confirm=False)
-    for seeds in (range(TABLE7_BLOCK.start, TABLE7_BLOCK.start + 2), range(7050, 7051)):
+    blocks = (range(TABLE7_BLOCK.start, TABLE7_BLOCK.start + 2), range(7050, 7051), [7300, 7319])
+    check_campus_seeds([7400], confirm=False)
+    for seeds in blocks:
         with pytest.raises(SeedBlockRefused, match="--confirm"):
             check_campus_seeds(seeds, confirm=False)
         check_campus_seeds(seeds, confirm=True)
     text = (REPO / "benchmarks" / "prereg.md").read_text()
-    assert "7200–7219" in text and "H7" in text and "7220–7239" in text
+    assert "7200–7219" in text and "H7" in text and "7220–7239" in text and "7300–7319" in text
 
 
 def test_overlaps_count_shares_of_the_candidate() -> None:
