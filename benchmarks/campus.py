@@ -22,15 +22,10 @@ from typing import Any
 import numpy as np
 
 from benchmarks.campus_setup import (
-    CAMPUS_SEEDS,
-    L_K,
-    PILOT_RATIO,
     CampusConfig,
     Say,
     campus_trial,
     candidates_of,
-    check_campus_seeds,
-    env_run,
     header_line,
     run_seeds,
 )
@@ -38,11 +33,6 @@ from benchmarks.e2e import Env, score_memory
 from benchmarks.stats import bootstrap_interval, holm, paired_greater
 from benchmarks.town05 import two_timescale
 from demo.evaluation import MethodResult
-
-__all__ = [  # the shared setup, re-exported for callers of the Table VII module
-    "CAMPUS_SEEDS", "L_K", "PILOT_RATIO", "CampusConfig", "Say", "campus_trial",
-    "candidates_of", "check_campus_seeds", "env_run", "run_table7", "table7_md",
-]  # fmt: skip
 
 CAMPUS_METHODS = (
     ("Remember", "remember"),

@@ -165,6 +165,7 @@ def exam_round(
     from services.db.session import session_scope
     from services.gae import service as gae
     from services.gae.schemas import ExamCreate
+    from services.llm import get_llm
 
     settings = db.settings
     ratio = settings.gae_pilot_ratio if count is None and ratio is None else ratio
@@ -193,8 +194,11 @@ def exam_round(
             settings=settings,
         )
         exam_id = exam.id
+    llm = get_llm(settings)  # None for the extractive examinee; the worker passes it alike
     with session_scope(db.engine) as s:
-        summary = gae.run_exam(s, db.store, env.encoder, exam_id=exam_id, settings=settings)
+        summary = gae.run_exam(
+            s, db.store, env.encoder, exam_id=exam_id, settings=settings, llm=llm
+        )
     by_id = {r["uav_id"]: r for r in summary["uavs"]}
     with session_scope(db.engine) as s:
         view = gae.exam_view(s, gae.get_exam(s, exam_id))

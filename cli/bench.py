@@ -40,8 +40,8 @@ def register(app: typer.Typer) -> None:
         table: Annotated[
             list[str] | None,
             typer.Option(
-                help="Subset: III, V, VI, 8, 10 (repeatable; default all); VII: the campus "
-                "table (paper §VI), run on its own."
+                help="Subset: III, V, VI, 8, 10 (repeatable; default all); VII, VIII: the "
+                "campus tables (paper §VI: methods, model sensitivity), run on their own."
             ),
         ] = None,
         figure: Annotated[
@@ -110,7 +110,7 @@ def register(app: typer.Typer) -> None:
                 res = run_qa(split=qa_split, out=out, say=lambda m: status.update(m))
             console.print(Markdown(res["markdown"]))
             return
-        if (table and "VII" in table) or figure:
+        if set(table or []) & {"VII", "VIII"} or figure:
             if campus_candidates not in ("others", "all"):
                 raise typer.BadParameter("must be others or all", param_hint="--campus-candidates")
             _campus(
@@ -155,21 +155,23 @@ def _campus(
     console: object,
     candidates: str = "others",
 ) -> None:
-    """``--table VII`` / ``--figure 14`` / ``--figure 15``: the campus (``benchmarks.campus``)."""
+    """``--table VII`` / ``VIII``, ``--figure 14`` / ``15``: the campus (``benchmarks.campus*``)."""
     import sys
 
     from rich.markdown import Markdown
 
-    from benchmarks.campus import CampusConfig, run_table7
+    from benchmarks.campus import run_table7
     from benchmarks.campus_fig14 import run_fig14
     from benchmarks.campus_fig15 import run_fig15
+    from benchmarks.campus_setup import CampusConfig
+    from benchmarks.campus_table8 import run_table8
     from benchmarks.prereg import SeedBlockRefused
 
-    other = [t for t in table or [] if t != "VII"]
+    other = [t for t in table or [] if t not in ("VII", "VIII")]
     bad = [f for f in figure or [] if f not in ("14", "15")]
     if other or bad:
         raise typer.BadParameter(
-            "VII and figures 14, 15 run on their own (the campus); got also "
+            "VII, VIII and figures 14, 15 run on their own (the campus); got also "
             + ", ".join(other + bad),
             param_hint="--table / --figure",
         )
@@ -185,8 +187,10 @@ def _campus(
     say = lambda m: print(m, flush=True)  # noqa: E731
     try:
         results = []
-        if table:
+        if table and "VII" in table:
             results.append(run_table7(out, config, say=say))
+        if table and "VIII" in table:
+            results.append(run_table8(out, config, say=say))
         if figure and "14" in figure:
             results.append(run_fig14(out, config, say=say))
         if figure and "15" in figure:

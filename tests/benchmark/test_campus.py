@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.campus import TABLE7_BLOCK, check_campus_seeds
+from benchmarks.campus import TABLE7_BLOCK
 from benchmarks.campus_fig14 import semantic_overlap, trajectory_overlap
+from benchmarks.campus_setup import check_campus_seeds
 from benchmarks.prereg import SeedBlockRefused
 
 REPO = Path(__file__).resolve().parents[2]

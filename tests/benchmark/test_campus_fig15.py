@@ -10,8 +10,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from benchmarks.campus import check_campus_seeds
 from benchmarks.campus_fig15 import FIG15_BLOCK, RATIOS, SAMPLINGS, summarise
+from benchmarks.campus_setup import check_campus_seeds
 from benchmarks.prereg import SeedBlockRefused
 from benchmarks.trial_steps import keyframe_pilots
 from tests.benchmark.test_campus import REPO, _bench
