@@ -107,9 +107,20 @@ def table8_cell(env: Env, seed: int, config: CampusConfig, backend: str, say: Sa
                 "accuracy": acc, "timings_s": dict(trial.timings_s)}  # fmt: skip
 
 
-def run_table8(out_dir: Path, config: CampusConfig, *, say: Say = print) -> dict[str, Any]:
-    """Table VIII over ``config.seeds`` trials; writes ``table8.md`` and ``table8.json``."""
+def run_table8(
+    out_dir: Path,
+    config: CampusConfig,
+    *,
+    answerers: Sequence[str] = tuple(name for name, _ in ANSWERERS),
+    say: Say = print,
+) -> dict[str, Any]:
+    """Table VIII over ``config.seeds`` trials; writes ``table8.md`` and ``table8.json``.
+    ``answerers`` picks rows of ``ANSWERERS`` (an LLM row is slow on a busy CPU)."""
     check_campus_seeds(config.seed_list, config.confirm)  # before unpacking any model
+    unknown = set(answerers) - {name for name, _ in ANSWERERS}
+    if unknown:
+        raise ValueError(f"unknown answerer(s) {sorted(unknown)}; known: {ANSWERERS}")
+    chosen = [(name, backend) for name, backend in ANSWERERS if name in answerers]
     cells: list[dict[str, Any]] = []
     models = embedders(MODEL_CACHE)
     runnable = [(name, path) for name, path in models if path]
@@ -118,7 +129,7 @@ def run_table8(out_dir: Path, config: CampusConfig, *, say: Say = print) -> dict
     def loop(envs: dict[str, Env]) -> None:
         for seed in config.seed_list:
             for emb, env in envs.items():
-                for ans, backend in ANSWERERS:
+                for ans, backend in chosen:
                     cell = table8_cell(env, seed, config, backend, say)
                     cells.append({"seed": seed, "embedding": emb, "answerer": ans, **cell})
                     say(f"table8 seed {seed} {emb} + {ans}: QoM {cell['qoms']}, "
@@ -185,6 +196,9 @@ def table8_md(
         )
     lines += ["", "Rows that cannot run on this machine:", ""]
     lines += [f"- {name} embedding: its package is not installed." for name, p in models if not p]
+    ran = {c["answerer"] for c in cells}
+    lines += [f"- {name} answerer: not run in this run (`--table8-answerer`)."
+              for name, _ in ANSWERERS if cells and name not in ran]  # fmt: skip
     lines += [f"- {why}" for why in CANNOT_RUN]
     return "\n".join(lines)
 

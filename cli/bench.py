@@ -59,6 +59,12 @@ def register(app: typer.Typer) -> None:
             str,
             typer.Option(help="Table VII: candidates 'others' (outside M0) or 'all' (M0's too)."),
         ] = "others",
+        table8_answerer: Annotated[
+            list[str] | None,
+            typer.Option(
+                help="Table VIII rows: extractive, SmolLM2-135M (repeatable; default both)."
+            ),
+        ] = None,
         table6_seeds: Annotated[
             int | None,
             typer.Option(min=1, help="Seeds for Table VI's 1000/1500-frame rows."),
@@ -115,7 +121,7 @@ def register(app: typer.Typer) -> None:
                 raise typer.BadParameter("must be others or all", param_hint="--campus-candidates")
             _campus(
                 table, figure, seeds, first_seed, frames, confirm, perception, out, console,
-                campus_candidates,
+                campus_candidates, table8_answerer,
             )  # fmt: skip
             return
         config = Config.make(
@@ -154,6 +160,7 @@ def _campus(
     out: Path,
     console: object,
     candidates: str = "others",
+    answerers: list[str] | None = None,
 ) -> None:
     """``--table VII`` / ``VIII``, ``--figure 14`` / ``15``: the campus (``benchmarks.campus*``)."""
     import sys
@@ -164,9 +171,14 @@ def _campus(
     from benchmarks.campus_fig14 import run_fig14
     from benchmarks.campus_fig15 import run_fig15
     from benchmarks.campus_setup import CampusConfig
-    from benchmarks.campus_table8 import run_table8
+    from benchmarks.campus_table8 import ANSWERERS, run_table8
     from benchmarks.prereg import SeedBlockRefused
 
+    known = [name for name, _ in ANSWERERS]
+    if answerers and set(answerers) - set(known):
+        raise typer.BadParameter(
+            f"must be among {', '.join(known)}", param_hint="--table8-answerer"
+        )
     other = [t for t in table or [] if t not in ("VII", "VIII")]
     bad = [f for f in figure or [] if f not in ("14", "15")]
     if other or bad:
@@ -190,7 +202,8 @@ def _campus(
         if table and "VII" in table:
             results.append(run_table7(out, config, say=say))
         if table and "VIII" in table:
-            results.append(run_table8(out, config, say=say))
+            kw = {"answerers": answerers} if answerers else {}
+            results.append(run_table8(out, config, say=say, **kw))
         if figure and "14" in figure:
             results.append(run_fig14(out, config, say=say))
         if figure and "15" in figure:
