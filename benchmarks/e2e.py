@@ -115,9 +115,16 @@ class Env:
     _server: Any = None
 
     @classmethod
-    def start(cls, work: Path | None = None, *, embedding_cache: Path | None = None) -> Env:
-        """Start Milvus Lite and the embedder; ``embedding_cache`` (default
-        :func:`bench_embedding_cache`) keeps caption vectors across runs."""
+    def start(
+        cls,
+        work: Path | None = None,
+        *,
+        embedding_cache: Path | None = None,
+        embedding_model: str | None = None,
+    ) -> Env:
+        """Start Milvus Lite and the product's embedder (``embedding_model``: another one, for
+        Table VIII); ``embedding_cache`` (default :func:`bench_embedding_cache`) keeps caption
+        vectors across runs, keyed by model."""
         from services.embedding import get_embedder
         from services.memory.server import MilvusLiteServer, free_port
 
@@ -129,6 +136,8 @@ class Env:
         # a bare ``Embedder()`` kept torch's 2 spin-waiting threads, 16 vs 25 captions/s at
         # load 9-11 on the shared 2-core host (docs/reproducing-the-paper.md, campus cost).
         s = _embedder_settings(embedding_cache or bench_embedding_cache())
+        if embedding_model:
+            s = s.model_copy(update={"embedding_model": embedding_model})
         return cls(
             work=root,
             milvus_uri=server.uri,

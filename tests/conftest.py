@@ -17,6 +17,9 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 # The suite was written without auth: dev mode unless a test enables it (tests/auth does).
 os.environ.setdefault("LAQA_AUTH_ENABLED", "false")
+# Bench runs in tests keep caption vectors in-process only: a cache in ~/.cache outlives the run,
+# is shared by concurrent suites and would let a test pass on vectors an earlier run left.
+os.environ.setdefault("LAQA_BENCH_EMBEDDING_CACHE", "off")
 
 # one session instance of each real-model fixture for every folder (tests/llm, tests/qa)
 pytest_plugins = ["tests.llm.serve"]
