@@ -162,7 +162,12 @@ def _plot(rows: Sequence[dict[str, Any]], n: int, path: Path) -> None:
     ax[1].axhline(REGRET_MAX_POINTS, ls="--", c="grey")
     ax[0].set(xscale="log", xlabel="pilot ratio ρ (%)", ylabel="Spearman vs full-data QoM")
     ax[1].set(xscale="log", xlabel="pilot ratio ρ (%)", ylabel="downstream regret (points)")
-    for a in ax:
+    for a, key in ((ax[0], "spearman"), (ax[1], "regret")):
+        # fixed limits: a panel with no finite point (every trial tied) has no data range
+        a.set_xlim(80 * min(RATIOS), 125 * max(RATIOS))
+        if not any(np.isfinite(r[key].mean) for r in rows):
+            a.text(0.5, 0.5, "undefined: every trial's full-data\nreference is tied",
+                   transform=a.transAxes, ha="center", va="center")  # fmt: skip
         a.legend(fontsize=8)
     fig.suptitle(f"Fig. 15 on the campus: n = {n} trials, mean and 95 % bootstrap interval")
     fig.tight_layout()

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from benchmarks.campus_fig15 import FIG15_BLOCK, RATIOS, SAMPLINGS, summarise
+from benchmarks.campus_fig15 import FIG15_BLOCK, RATIOS, SAMPLINGS, _plot, summarise
 from benchmarks.campus_setup import check_campus_seeds
 from benchmarks.prereg import SeedBlockRefused
 from benchmarks.trial_steps import keyframe_pilots
@@ -35,6 +35,14 @@ def test_reliable_needs_both_spearman_and_regret_and_ties_leave_spearman() -> No
     assert not any(r["reliable"] for r in rows)
     rows = summarise([_run(1.0, 6.0)])
     assert not any(r["reliable"] for r in rows)
+
+
+def test_plot_draws_when_every_trial_is_tied(tmp_path: Path) -> None:
+    """All references tied: no Spearman point at all, and the figure is still written."""
+    rows = summarise([_run(1.0, 0.0, ties=True)])
+    assert all(r["spearman"].n == 0 for r in rows)
+    _plot(rows, 1, tmp_path / "fig15.png")
+    assert (tmp_path / "fig15.png").stat().st_size > 10_000
 
 
 def test_fig15_block_is_refused_without_confirm_and_preregistered() -> None:
