@@ -216,12 +216,7 @@ def run(
             "(extractive", f"(HTTP, object index; refitted threshold {table['unknown_below']}"
         )
     result["markdown"] = md
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / f"qa_http_{split}.json").write_text(
-            json.dumps({**result, "rows": rows}, indent=1, default=str)
-        )
-        (out / f"qa_http_{split}.md").write_text(md + "\n")
+    _write(out, split, result, rows)
     return result
 
 
@@ -239,13 +234,19 @@ def rescore(path: Path, table: dict[str, Any], out: Path | None = None) -> dict[
     result = {**{k: data[k] for k in ("split", "seeds", "presets", "path", "scenarios")},
               "load_avg": data.get("load_avg"), "threshold": table["unknown_below"],
               "fitted_on": table.get("fitted_on"), **summary, "markdown": md}  # fmt: skip
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / f"qa_http_{data['split']}.json").write_text(
-            json.dumps({**result, "rows": rows}, indent=1, default=str)
-        )
-        (out / f"qa_http_{data['split']}.md").write_text(md + "\n")
+    _write(out, data["split"], result, rows)
     return result
+
+
+def _write(out: Path | None, split: str, result: dict[str, Any], rows: list[Any]) -> None:
+    """``qa_http_<split>.json`` (the result and its rows) and ``.md`` under ``out``, if given."""
+    if out is None:
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"qa_http_{split}.json").write_text(
+        json.dumps({**result, "rows": rows}, indent=1, default=str)
+    )
+    (out / f"qa_http_{split}.md").write_text(result["markdown"] + "\n")
 
 
 def main() -> None:
