@@ -2,11 +2,14 @@
 
 A memory that keeps every round grows with the fleet's airtime; an operator who only asks
 about recent rounds removes the older ones with ``laqa memory compact --before-round N``.
-SQL goes first (memberships, then every frame left without one: its detections, object
-observations and folded observations go with it by foreign key), Milvus second, by dropping
-the rounds' partitions (collections of the per-round layout) or deleting by filter (older
-ones). A crash between the two leaves vectors without rows: ``laqa doctor --repair`` deletes
-such orphans, so the end state is the intended one either way.
+Milvus goes first, by dropping the rounds' partitions (collections of the per-round layout)
+or deleting by filter (older ones); SQL second, in one transaction (memberships, then every
+frame left without one: its detections, object observations and folded observations go with
+it by foreign key). That order matters on SQLite, which hands the ids of the highest deleted
+rows to the next inserts: with SQL first, a crash between the two would leave vectors whose ids
+a new frame could take, so they would no longer be orphans. Milvus first, a crash leaves rows
+whose vectors are gone (rounds being removed, so nothing asked of them is lost); running the
+command again finishes the job, since dropping a partition already gone does nothing.
 """
 
 from __future__ import annotations
@@ -66,6 +69,10 @@ def compact_rounds(
     if dry_run:
         rep.frames = sum(1 for _ in _orphaned(session, frame_ids, before=before))
         return rep
+    if store.has_collection("global"):
+        store.drop_rounds("global", rep.global_rounds)
+    if store.has_collection("candidate"):
+        store.drop_rounds("candidate", rep.candidate_rounds)
     session.execute(delete(Memory).where(Memory.round_id < before))
     session.execute(delete(Pilot).where(Pilot.round_id < before))
     session.flush()
@@ -79,10 +86,6 @@ def compact_rounds(
         session.execute(delete(Frame).where(Frame.id.in_(chunk)))
     rep.frames = len(gone)
     session.commit()
-    if store.has_collection("global"):
-        store.drop_rounds("global", rep.global_rounds)
-    if store.has_collection("candidate"):
-        store.drop_rounds("candidate", rep.candidate_rounds)
     return rep
 
 

@@ -20,6 +20,7 @@ from services.ingestion import service
 from services.ingestion.compaction import compact_rounds
 from services.ingestion.schemas import FrameMeta, UavCreate
 from services.memory.client import connect
+from services.memory.schemas import MemoryFilter
 from services.memory.store import MemoryStore
 
 
@@ -87,3 +88,52 @@ def test_cache_pruning_by_age_and_by_count(settings: Settings) -> None:
     assert prune(engine, older_than=datetime.now(UTC) - timedelta(days=1)) == 0
     assert prune(engine, older_than=datetime.now(UTC) + timedelta(days=1)) == 3
     assert cache.count() == 0
+
+
+def _vector_rows(ctx: service.IngestContext) -> set[tuple[int, int, int]]:
+    """(id, round, frame_index) of every global vector, partition by partition (a query over
+    the whole collection shows one row per id and would hide a stale twin)."""
+    return {
+        (r.id, r.round, r.frame_index)
+        for rnd in ctx.store.rounds("global")
+        for r in ctx.store.query("global", MemoryFilter(rounds=[rnd]), limit=1000)
+    }
+
+
+def _sql_rows(engine: Any) -> set[tuple[int, int, int]]:
+    with session_scope(engine) as session:
+        return {
+            (m.frame_id, m.round_id, f.index)
+            for m, f in session.query(Memory, Frame).filter(Memory.frame_id == Frame.id)
+        }
+
+
+@pytest.mark.parametrize("crash_at", ["milvus", "sql_commit"])
+def test_a_crash_mid_compaction_never_pairs_a_new_frame_with_an_old_vector(
+    ctx: service.IngestContext, crash_at: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Round 0 holds the newest ids, which SQLite gives again to the next frames. Whatever step
+    dies, no vector then speaks for another frame, and a rerun finishes the job."""
+    _upload(ctx, 0, 3, 1, "global")
+    _upload(ctx, 10, 3, 0, "global")  # the highest ids, in the round to remove
+    engine = make_engine(ctx.settings.database_url)
+
+    def boom(*_a: Any, **_k: Any) -> None:
+        raise RuntimeError("killed mid-compaction")
+
+    with session_scope(engine) as session:
+        if crash_at == "milvus":
+            monkeypatch.setattr(ctx.store, "drop_rounds", boom)
+        else:
+            monkeypatch.setattr(session, "commit", boom)
+        with pytest.raises(RuntimeError):
+            compact_rounds(session, ctx.store, before_round=1)
+        monkeypatch.undo()
+        session.rollback()
+
+    _upload(ctx, 20, 3, 2, "global")  # new frames after the crash, before any repair
+    assert _vector_rows(ctx) <= _sql_rows(engine)  # no vector speaks for another frame
+    with session_scope(engine) as session:
+        compact_rounds(session, ctx.store, before_round=1)
+        assert sorted(f.index for f in session.query(Frame)) == [0, 1, 2, 20, 21, 22]
+    assert _vector_rows(ctx) == _sql_rows(engine)
