@@ -8,13 +8,17 @@ deadline (60 s, outside the training range: interference-limited). ``seen`` rows
 families on fresh seeds, for contrast. The paper's L2M (``l2m``) and the constructive greedy of
 issue 21 run on the same instances.
 
-Rules fixed before the run: seed block ``--seed`` (default 8000), every family, every instance
-with a positive optimum, no retries. Development used block 6000; block 7000 was the
-confirmatory run of the first decoder (one drop-one pass over 3 members, kept as a row), and
-8000 that of the shipped one (3 passes over every member), chosen on block 6000 after it.
-Ratios are objective / optimum; ± is a 95 % normal interval over instances.
+Rules fixed before the run: seed block ``--seed`` (default 8100), every family, every instance
+with a positive optimum, no retries. Blocks so far: 6000 development of the first two decoders;
+7000 confirmatory for the first (one drop-one pass over 3 members); 8000 confirmatory for
+``refine`` (3 passes over up to 16 members; its worst, 0.706, all in ``clustered`` at T = 60 s);
+6000–6003 development of ``ensemble`` (the default since: ``refine`` on the network's two
+orders and on the classic w/p⁰ and w orders, best kept); 8100, fixed in this docstring and
+committed before it was run, confirmatory for ``ensemble``. Ratios are objective / optimum; ±
+is a 95 % normal interval over instances. The solve-time line times every decoder and the
+paper's ``l2m`` in the same process, one after the other, so their ratio holds under load.
 
-Run: ``python benchmarks/l2m_families.py [--ks 10 14] [--n 20] [--seed 8000]``.
+Run: ``python benchmarks/l2m_families.py [--ks 10 14] [--n 20] [--seed 8100]``.
 """
 
 from __future__ import annotations
@@ -62,7 +66,7 @@ SEEN: dict[str, Builder] = {
 }
 SOLVERS: dict[str, tuple[str, dict]] = {
     "l2m_set": ("l2m_set", {}),
-    "l2m_set, 1 drop-one pass of 3": ("l2m_set", {"refine_members": 3, "refine_passes": 1}),
+    "l2m_set, decoder refine": ("l2m_set", {"decoder": "refine"}),
     "l2m_set, decoder best": ("l2m_set", {"decoder": "best"}),
     "l2m (paper)": ("l2m", {}),
     "greedy": (
@@ -92,15 +96,22 @@ def evaluate(k: int, n: int, seed: int) -> dict[str, dict[str, list[float]]]:
     return out
 
 
-def solve_ms(k: int, n: int = 30) -> float:
-    """Median l2m_set solve time (ms, best of 3 per instance) on paper Town04 at K = ``k``."""
+TIMED = ("l2m_set", "l2m_set, decoder refine", "l2m (paper)")
+
+
+def solve_ms(k: int, n: int = 30) -> dict[str, float]:
+    """Median solve time (ms, best of 3 per instance) per TIMED solver on paper Town04 at K =
+    ``k``; the solvers take turns on each instance, so load hits them alike."""
     rng = np.random.default_rng([99, k])
-    solve(town04_instance(k, rng), "l2m_set")  # weights load outside the timing
-    ts = []
+    for label in TIMED:  # weights load outside the timing
+        solve(town04_instance(k, rng), SOLVERS[label][0], **SOLVERS[label][1])
+    ts: dict[str, list[float]] = {label: [] for label in TIMED}
     for _ in range(n):
         inst = town04_instance(k, rng)
-        ts.append(min(solve(inst, "l2m_set").solve_time_s for _ in range(3)))
-    return 1e3 * float(np.median(ts))
+        for label in TIMED:
+            s, opts = SOLVERS[label]
+            ts[label].append(min(run(inst, s, opts).solve_time_s for _ in range(3)))
+    return {label: 1e3 * float(np.median(v)) for label, v in ts.items()}
 
 
 def _ci(r: np.ndarray) -> str:
@@ -129,7 +140,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ks", type=int, nargs="+", default=[10, 14])
     ap.add_argument("--n", type=int, default=20, help="Instances per family and K.")
-    ap.add_argument("--seed", type=int, default=8000)
+    ap.add_argument("--seed", type=int, default=8100)
     ap.add_argument("--out", type=Path, default=RESULTS / "l2m_families.md")
     args = ap.parse_args()
     load0 = " ".join(f"{v:.1f}" for v in os.getloadavg())
@@ -139,8 +150,10 @@ def main() -> None:
         lines += table(k, evaluate(k, args.n, args.seed)) + [""]
     ms = solve_ms(10)
     load1 = " ".join(f"{v:.1f}" for v in os.getloadavg())
+    ref = ms["l2m (paper)"]
+    times = "; ".join(f"{label} {v:.3f} ms ({v / ref:.2f}× l2m)" for label, v in ms.items())
     lines += [
-        f"l2m_set solve time at K = 10 (paper Town04, median of 30, best of 3): {ms:.3f} ms.",
+        f"Solve time at K = 10 (paper Town04, median of 30, best of 3, same run): {times}.",
         f"Load average (1/5/15 min) before → after: {load0} → {load1} on {os.cpu_count()} "
         f"cores; {time.perf_counter() - t0:.0f} s.",
     ]

@@ -23,6 +23,9 @@ def register(app: typer.Typer) -> None:
         endpoint: str = typer.Option(
             "allocate", "--endpoint", help="allocate | power | region (the POST route to use)."
         ),
+        solver: str = typer.Option(
+            "", "--solver", help="Solver name; replaces the request's `solver` field."
+        ),
     ) -> None:
         """Choose which UAVs upload and at what power, for the request in FILE."""
         raw = sys.stdin.read() if str(input) == "-" else input.read_text()
@@ -31,6 +34,11 @@ def register(app: typer.Typer) -> None:
         except json.JSONDecodeError as exc:
             typer.echo(f"error: {input}: not valid JSON: {exc}", err=True)
             raise typer.Exit(2) from None
+        if solver:
+            if not isinstance(payload, dict):
+                typer.echo(f"error: {input}: the request must be a JSON object", err=True)
+                raise typer.Exit(2)
+            payload["solver"] = solver
         route = {"allocate": "/allocate", "power": "/allocate/power", "region": "/allocate/region"}
         if endpoint not in route:
             typer.echo(f"error: --endpoint must be one of {sorted(route)}", err=True)

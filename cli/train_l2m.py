@@ -69,7 +69,7 @@ def register(app: typer.Typer) -> None:
             "paper",
             "--model",
             help="paper: the paper's L2M (weights/l2m_k10.pt); set: the permutation-invariant "
-            "set-encoder L2M trained on a family mixture (weights/l2m_set.pt).",
+            "set-encoder L2M trained on a family mixture (weights/l2m_set.npz, NumPy).",
         ),
         instances: int = typer.Option(
             4000, "--instances", min=1, help="Training instances (--model set: per K, 300)."
@@ -123,7 +123,8 @@ def register(app: typer.Typer) -> None:
 
         n_per_k = 300 if instances == 4000 else instances  # 4000 is the paper model's default
         n_epochs = 40 if epochs == 60 else epochs
-        path = Path("l2m_set.pt") if out == Path("l2m_k10.pt") else out
+        # set-L2M's weights are a NumPy .npz (serving never imports torch), whatever --out ends in
+        path = Path("l2m_set.npz") if out == Path("l2m_k10.pt") else out.with_suffix(".npz")
         with _training_bars(remaining=True) as (console, bar):
             t_label = bar.add_task("labels (exact / auto)", total=None, info="")
             t_epoch = bar.add_task("epochs", total=n_epochs, info="")

@@ -143,13 +143,17 @@ class L2MOptions(SolverOptions):
 class SetL2MOptions(SolverOptions):
     """Options of ``l2m_set``."""
 
-    decoder: Literal["refine", "best", "expected", "proba"] = Field(
-        default="refine",
+    decoder: Literal["ensemble", "refine", "best", "expected", "proba"] = Field(
+        default="ensemble",
         description="Admission order(s): 'best' of p·w and p orders; 'refine' also re-walks "
-        "that order without each member it admitted (drop-one and refill).",
+        "that order without each member it admitted (drop-one and refill); 'ensemble' refines "
+        "both network orders and the classic w/p⁰ and w orders, and keeps the best.",
     )
     refine_members: int = Field(
-        default=16, ge=0, le=64, description="How many first-admitted members 'refine' drops."
+        default=16,
+        ge=0,
+        le=64,
+        description="How many first-admitted members 'refine' and 'ensemble' drop.",
     )
     refine_passes: int = Field(
         default=3, ge=1, le=16, description="Rounds of drop-one and refill (each from the last)."

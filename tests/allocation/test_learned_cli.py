@@ -48,16 +48,16 @@ def test_train_l2m_set_model_reproduces_its_weights(tmp_path) -> None:
 
     runner = CliRunner()
     args = ["train-l2m", "--model", "set", "--instances", "2", "--epochs", "2", "--seed", "3"]
-    paths = [tmp_path / "a.pt", tmp_path / "b.pt"]
-    for p in paths:
-        res = runner.invoke(app, [*args, "--out", str(p)])
+    paths = [tmp_path / "a.npz", tmp_path / "b.npz"]
+    for p in paths:  # a .pt suffix is replaced: set-L2M's weights are always NumPy
+        res = runner.invoke(app, [*args, "--out", str(p.with_suffix(".pt"))])
         assert res.exit_code == 0, res.output
     card = json.loads(paths[0].with_suffix(".json").read_text())
     assert card["model"] == "l2m_set" and card["train_instances"] == 7 * 2 + 2 * 1
     assert card == json.loads(paths[1].with_suffix(".json").read_text())
-    a, b = (SetL2MSolver.load(p) for p in paths)
-    for name, t in a.state_.items():
-        assert np.array_equal(t.numpy(), b.state_[name].numpy()), name
+    assert paths[0].read_bytes() == paths[1].read_bytes()  # same training, same file
+    a = SetL2MSolver.load(paths[0])
+    assert a.state_ and all(t.dtype == np.float32 for t in a.state_.values())
 
 
 def test_train_l2m_refuses_unknown_model(tmp_path) -> None:

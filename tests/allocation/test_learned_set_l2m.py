@@ -38,7 +38,7 @@ def test_numpy_forward_matches_torch(tiny: SetL2MSolver) -> None:
     inst = mixture_instances(12, (9,), 1)[0]
     x, e = tiny._scaled(node_features(inst), pair_features(inst))
     net = build_network(N_FEATURES, N_PAIR, tiny.dim, tiny.layers)
-    net.load_state_dict(tiny.state_)
+    net.load_state_dict({n: torch.from_numpy(a) for n, a in tiny.state_.items()})
     with torch.no_grad():
         ref = net(torch.from_numpy(x[None]), torch.from_numpy(e[None]), torch.ones(1, 9).bool())
     logits = np.log(1 / tiny.predict_proba(inst) - 1) * -1
@@ -50,7 +50,7 @@ def test_training_is_reproducible(tiny: SetL2MSolver) -> None:
     labels = [solve(i, "exact").selected for i in insts]
     again = SetL2MSolver(dim=8, layers=1, epochs=2, seed=4).fit(insts, labels)
     for name, t in tiny.state_.items():
-        assert torch.equal(t, again.state_[name]), name
+        assert np.array_equal(t, again.state_[name]), name
 
 
 def test_shipped_model_is_permutation_equivariant() -> None:
@@ -114,3 +114,34 @@ def test_fleets_past_its_cap_are_a_422_naming_uavs() -> None:
     with pytest.raises(InvalidInput) as err:
         solve(inst, "l2m_set")
     assert err.value.details["field"] == "uavs"
+
+
+def test_ensemble_decoder_never_loses_to_refine_and_proves_what_it_claims() -> None:
+    from services.allocation.auto import knapsack_upper_bound
+
+    rng = np.random.default_rng(13)
+    proven = 0
+    for _ in range(8):
+        inst = make_instance("clustered", "tight", "uniform", 12, rng, deadline_s=60.0)
+        refine = solve(inst, "l2m_set", decoder="refine")
+        ens = solve(inst, "l2m_set")  # the default decoder
+        assert ens.diagnostics["decoder"] == "ensemble" and ens.feasible
+        assert is_feasible(inst, ens.selected)
+        assert ens.objective >= refine.objective * (1 - 1e-12)
+        if ens.diagnostics["proven_optimal"]:
+            proven += 1
+            assert ens.objective >= knapsack_upper_bound(inst) * (1 - 1e-9)
+            assert ens.objective >= solve(inst, "exact").objective * (1 - 1e-9)
+    assert proven < 8  # the bound is not trivially met here, so the search did run
+
+
+def test_weights_round_trip_through_npz(tmp_path, tiny: SetL2MSolver) -> None:
+    tiny.save(tmp_path / "m.npz")
+    back = SetL2MSolver.load(tmp_path / "m.npz")
+    inst = mixture_instances(14, (8,), 1)[0]
+    np.testing.assert_array_equal(back.predict_proba(inst), tiny.predict_proba(inst))
+    tiny.save(tmp_path / "again.npz")
+    assert (tmp_path / "m.npz").read_bytes() == (tmp_path / "again.npz").read_bytes()
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(InvalidInput, match="not a set-L2M weights file"):
+        SetL2MSolver.load(tmp_path / "junk.npz")

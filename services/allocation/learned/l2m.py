@@ -96,6 +96,7 @@ def greedy_admit(
     start: WalkState | None = None,
     history: list[tuple[int, WalkState]] | None = None,
     system: tuple | None = None,
+    cache: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Walk ``order`` and keep each UAV whose addition leaves the set feasible (exact test).
 
@@ -105,7 +106,9 @@ def greedy_admit(
     what keeps L2M under a millisecond. Returns (selected (K,) bool, minimal power_w (K,)).
     ``start`` resumes from a feasible state; ``history`` receives (position in ``order``, state
     just before) for every admission, so a caller can re-walk the tail without one member;
-    ``system`` is `admission_system`'s tuple, built once for many walks of one instance.
+    ``system`` is `admission_system`'s tuple, built once for many walks of one instance;
+    ``cache`` (a dict, per instance) remembers each tested set's outcome, so walks that meet the
+    same set (set-L2M's re-walks) solve it once.
     """
     k = instance.k
     a_full, b_full, p_alone, p_max, p_sum = system or admission_system(instance)
@@ -125,12 +128,17 @@ def greedy_admit(
             members, best, used = [i], [p_alone[i]], p_alone[i]
             continue
         idx = [*members, i]
-        _, _, p, info = dgesv(a_full[idx][:, idx], b_full[idx])
-        if info != 0:
-            continue
-        pl = p.tolist()
-        total = sum(pl)
-        if min(pl) >= 0.0 and max(pl) <= p_max and total <= p_sum:  # False for NaN too
+        if cache is None:
+            pl = _min_power(a_full, b_full, idx, p_max, p_sum)
+        else:
+            key = frozenset(idx)
+            if key not in cache:
+                found = _min_power(a_full, b_full, idx, p_max, p_sum)
+                cache[key] = None if found is None else dict(zip(idx, found, strict=True))
+            hit = cache[key]
+            pl = None if hit is None else [hit[j] for j in idx]
+        if pl is not None:
+            total = sum(pl)
             if history is not None:
                 history.append((pos, (members, best, used)))
             members, best, used = idx, pl, total
@@ -140,6 +148,19 @@ def greedy_admit(
         selected[members] = True
         power_w[members] = np.minimum(best, instance.p_max_w)
     return selected, power_w
+
+
+def _min_power(
+    a_full: np.ndarray, b_full: np.ndarray, idx: list[int], p_max: float, p_sum: float
+) -> list[float] | None:
+    """The minimal powers of set ``idx`` (in its order), or None where the set is infeasible."""
+    _, _, p, info = dgesv(a_full[idx][:, idx], b_full[idx])
+    if info != 0:
+        return None
+    pl = p.tolist()
+    if min(pl) >= 0.0 and max(pl) <= p_max and sum(pl) <= p_sum:  # False for NaN too
+        return pl
+    return None
 
 
 DECODERS = ("proba", "expected", "best")

@@ -6,7 +6,8 @@ optimum with a worst case of 0.36. This one sees every pair: each UAV attends to
 with a bias learned from the pair's coupling (how much power each would have to add for the
 other), so "these two cannot share the channel" is visible to the network, not only averages.
 
-Network (torch for training, NumPy for inference; both in this module and checked equal):
+Network (torch for training, NumPy for inference and for the weights file, so serving never
+imports torch; both in this module and checked equal):
 node features x_i (the scale-free slot features of `features.py`) → MLP → h_i ∈ R^d; then
 ``layers`` rounds of h_i ← h_i + ReLU(W [h_i, Σ_j α_ij (V h_j + U e_ij), mean_j h_j]) with
 α_i· = softmax_j(q_i·k_j / √d + b·e_ij) over the other UAVs; then a linear logit. Nothing
@@ -34,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from services.allocation.auto import knapsack_upper_bound
 from services.allocation.learned.features import FEATURE_NAMES, N_FEATURES, slot_features
 from services.allocation.learned.l2m import (
     admission_system,
@@ -42,21 +44,22 @@ from services.allocation.learned.l2m import (
     instance_arrays,
     torch_threads,
 )
-from services.allocation.learned.persistence import load_weights, save_weights
+from services.allocation.learned.persistence import load_arrays, save_arrays
 from services.allocation.options import SetL2MOptions
 from services.allocation.problem import Decision, Instance, make_decision
 from services.allocation.solvers import Capabilities, Solver, register
 from services.errors import InvalidInput
 
 FORMAT = "laqa-l2m-set"
-FORMAT_VERSION = 1
-SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "l2m_set.pt"
+FORMAT_VERSION = 2  # 1: a torch file; 2: NumPy .npz (serving never imports torch)
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "weights" / "l2m_set.npz"
 MAX_K = 200
 PAIR_NAMES = ("extra_power_in", "extra_power_out", "mutual_coupling")
 N_PAIR = len(PAIR_NAMES)
 _PAIR_CLIP = 20.0
+SCALERS = ("node_mean", "node_std", "pair_mean", "pair_std")
 
-DECODERS = ("refine", "best", "expected", "proba")
+DECODERS = ("ensemble", "refine", "best", "expected", "proba")
 Progress = Callable[[int, int, float], None]
 
 
@@ -118,11 +121,11 @@ def build_network(n_node: int, n_pair: int, dim: int, layers: int) -> Any:
     return SetNet()
 
 
-def numpy_params(state: dict[str, Any]) -> dict[str, np.ndarray]:
+def numpy_params(state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Weights for `forward_numpy`: float64, every matrix transposed once (``x @ W``)."""
     out = {}
     for name, t in state.items():
-        a = t.detach().numpy().astype(np.float64)
+        a = np.asarray(t, dtype=np.float64)
         out[name] = np.ascontiguousarray(a.T) if a.ndim == 2 else a
     return out
 
@@ -296,14 +299,13 @@ class SetL2MSolver:
             if progress is not None:
                 progress(epoch + 1, self.epochs, self.loss_curve_[-1])
         net.eval()
-        self.state_ = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        self.state_ = {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}
         self._export()
 
     def _export(self) -> None:
         self.params_np_ = numpy_params(self.state_)
         self.scalers_np_ = tuple(
-            np.asarray(getattr(self, n + "_"), dtype=np.float64)
-            for n in ("node_mean", "node_std", "pair_mean", "pair_std")
+            np.asarray(getattr(self, n + "_"), dtype=np.float64) for n in SCALERS
         )
 
     # --- inference ------------------------------------------------------------------------
@@ -330,9 +332,14 @@ class SetL2MSolver:
         if instance.k == 0:
             return make_decision(instance, np.zeros(0, dtype=bool), np.zeros(0))
         proba = self.predict_proba(instance)
-        orders = decoder_orders(proba, instance.weights, "best" if decoder == "refine" else decoder)
-        members = refine_members if decoder == "refine" else 0
-        sel, power, diag = decode_walks(instance, orders, members, refine_passes)
+        refined = decoder in ("ensemble", "refine")
+        orders = decoder_orders(proba, instance.weights, "best" if refined else decoder)
+        if decoder == "ensemble":
+            orders += classic_orders(instance)
+        members = refine_members if refined else 0
+        sel, power, diag = decode_walks(
+            instance, orders, members, refine_passes, refine_each=decoder == "ensemble"
+        )
         return make_decision(
             instance,
             sel,
@@ -343,80 +350,128 @@ class SetL2MSolver:
 
     # --- persistence ----------------------------------------------------------------------
     def save(self, path: str | Path, *, card: dict[str, Any] | None = None) -> Path:
-        """Versioned torch file (state dict, hyper-parameters, scalers); ``card`` → ``.json``."""
-        import torch
-
-        blob = {
+        """Versioned NumPy ``.npz`` (float32 state and scalers; hyper-parameters, feature names
+        and the loss curve as JSON); ``card`` → ``.json``. The same model writes the same bytes."""
+        arrays = {"state/" + n: np.asarray(t, dtype=np.float32) for n, t in self.state_.items()}
+        for name in SCALERS:
+            arrays["scaler/" + name] = np.asarray(getattr(self, name + "_"), dtype=np.float32)
+        meta = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
             "params": self.get_params(),
             "feature_names": list(FEATURE_NAMES),
             "pair_names": list(PAIR_NAMES),
-            "scalers": {
-                name: torch.from_numpy(np.asarray(getattr(self, name + "_"), dtype=np.float32))
-                for name in ("node_mean", "node_std", "pair_mean", "pair_std")
-            },
-            "state_dict": self.state_,
             "n_train": self.n_train_,
-            "loss_curve": list(self.loss_curve_),
+            "loss_curve": [float(v) for v in self.loss_curve_],
         }
-        return save_weights(path, blob, card=card)
+        return save_arrays(path, arrays, meta, card=card)
 
     @classmethod
     def load(cls, path: str | Path) -> SetL2MSolver:
         """Read a file written by ``save``; refuses other formats, versions and features."""
-        blob = load_weights(
+        meta, arrays = load_arrays(
             path,
             fmt=FORMAT,
             label="set-L2M",
             version=FORMAT_VERSION,
             retrain_hint=f"this LAQA reads version {FORMAT_VERSION}; retrain with `laqa train-l2m`",
         )
-        if list(blob["feature_names"]) != list(FEATURE_NAMES) or list(blob["pair_names"]) != list(
+        if meta.get("feature_names") != list(FEATURE_NAMES) or meta.get("pair_names") != list(
             PAIR_NAMES
         ):
             raise InvalidInput(
                 f"weights: {path} was trained on other features; retrain with `laqa train-l2m`",
                 details={"field": "weights"},
             )
-        est = cls(**blob["params"])
-        for name, t in blob["scalers"].items():
-            setattr(est, name + "_", t.numpy().astype(np.float32))
-        est.state_ = dict(blob["state_dict"])
-        est.n_train_ = int(blob["n_train"])
-        est.loss_curve_ = list(blob.get("loss_curve", []))
+        est = cls(**meta["params"])
+        for name in SCALERS:
+            setattr(est, name + "_", arrays["scaler/" + name])
+        est.state_ = {n[6:]: a for n, a in arrays.items() if n.startswith("state/")}
+        est.n_train_ = int(meta["n_train"])
+        est.loss_curve_ = list(meta.get("loss_curve", []))
         est._export()
         return est
 
 
+def classic_orders(instance: Instance) -> list[np.ndarray]:
+    """The two robust constructive orders: value per interference-free power w_k / p⁰_k
+    (p⁰_k = γ_k σ² / H_k) and value alone, both decreasing (stable, so ties keep index order)."""
+    w = instance.weights
+    p0 = instance.gamma * instance.noise_power_w / np.diag(instance.gains)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratio = np.where(p0 > 0, w / p0, np.inf)
+    ratio = np.nan_to_num(ratio, nan=0.0)
+    return [np.argsort(-ratio, kind="stable"), np.argsort(-w, kind="stable")]
+
+
 def decode_walks(
-    instance: Instance, orders: Sequence[np.ndarray], members: int, passes: int = 1
+    instance: Instance,
+    orders: Sequence[np.ndarray],
+    members: int,
+    passes: int = 1,
+    *,
+    refine_each: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """L2M's decoder (`l2m.decode`: the best exact-test walk over ``orders``), then up to
-    ``passes`` rounds of drop-one and refill: the winning walk re-walked without each of its
-    first ``members`` admitted UAVs, the best improvement kept, and again from there.
+    ``passes`` rounds of drop-one and refill (`_refine`) on the winning walk or, with
+    ``refine_each``, on every distinct walk, the best result kept.
 
-    The walk without member r agrees with the original up to r, so each re-walk resumes from the
-    state just before r joined (`greedy_admit`'s history). One admission system serves all walks.
-    Returns (selected, minimal powers, diagnostics: order_used and the UAVs refined_without).
+    One admission system serves all walks. Returns (selected, minimal powers, diagnostics:
+    order_used, the index in ``orders`` of the walk that won, and its refined_without).
     """
     w = instance.weights
-    system = admission_system(instance)
-    best: tuple = (-1.0,)
-    walks: list[list[int]] = []
+    system, cache = admission_system(instance), {}
+    walked: list[tuple] = []
+    seen: list[list[int]] = []
     for n, order in enumerate(orders):
         walk = [int(i) for i in order if w[i] > 0]  # a zero-weight UAV only adds interference
-        if walk in walks:  # the same walk admits the same set
+        if walk in seen:  # the same walk admits the same set
             continue
-        walks.append(walk)
+        seen.append(walk)
         history: list = []
-        sel, p = greedy_admit(instance, walk, history=history, system=system)
-        val = float(w[sel].sum())
-        if val > best[0]:
-            best = (val, sel, p, walk, history, n)
-    val, sel, p, walk, history, n = best
-    diag: dict[str, Any] = {"order_used": n, "refined_without": []}
-    for _ in range(passes):
+        sel, p = greedy_admit(instance, walk, history=history, system=system, cache=cache)
+        walked.append((float(w[sel].sum()), sel, p, walk, history, n))
+    walked.sort(key=lambda r: -r[0])  # best first; stable, so ties keep the earlier order
+    if not refine_each:
+        walked = walked[:1]
+    bound = knapsack_upper_bound(instance) * (1 - 1e-9)
+    best: tuple = (-1.0,)
+    for val, sel, p, walk, history, n in walked:
+        if best[0] >= bound:  # proven optimal: no walk can do better
+            break
+        val, sel, p, dropped = _refine(
+            instance, (system, cache), (val, sel, p), walk, history, members, passes, bound
+        )
+        if val > best[0] * (1 + 1e-12):  # ties: the earlier walk
+            best = (val, sel, p, n, dropped)
+    val, sel, p, n, dropped = best
+    return sel, p, {"order_used": n, "refined_without": dropped, "proven_optimal": val >= bound}
+
+
+def _refine(
+    instance: Instance,
+    shared: tuple[tuple, dict],
+    start: tuple[float, np.ndarray, np.ndarray],
+    walk: list[int],
+    history: list,
+    members: int,
+    passes: int,
+    bound: float = np.inf,
+) -> tuple[float, np.ndarray, np.ndarray, list[str]]:
+    """Up to ``passes`` rounds of drop-one and refill on one walk: the walk re-walked without
+    each of its first ``members`` admitted UAVs, the best improvement kept, and again from there.
+
+    The walk without member r agrees with the original up to r, so each re-walk resumes from the
+    state just before r joined (`greedy_admit`'s history). ``shared``: the instance's admission
+    system and the cache of tested sets. Returns (value, selected, powers, dropped members' ids).
+    """
+    w = instance.weights
+    system, cache = shared
+    val, sel, p = start
+    dropped: list[str] = []
+    for _ in range(passes if members > 0 else 0):
+        if val >= bound:  # nothing beats a value at the upper bound
+            break
         # Dropping a member that no rejected UAV follows gives the same set without it (a
         # subset of a feasible set is feasible), so only members before the last rejection count.
         admitted = {pos for pos, _ in history}
@@ -424,18 +479,22 @@ def decode_walks(
         found = None
         for pos, state in [h for h in history[:members] if h[0] < last_reject]:
             h2: list = []
-            s2, p2 = greedy_admit(instance, walk[pos + 1 :], start=state, system=system, history=h2)
+            s2, p2 = greedy_admit(
+                instance, walk[pos + 1 :], start=state, system=system, cache=cache, history=h2
+            )
             v2 = float(w[s2].sum())
             if v2 > val * (1 + 1e-12):
                 val, sel, p = v2, s2, p2
                 found = (pos, h2)
+                if val >= bound:
+                    break
         if found is None:
             break
         pos, h2 = found
-        diag["refined_without"].append(instance.ids[walk[pos]])
+        dropped.append(instance.ids[walk[pos]])
         history = [h for h in history if h[0] < pos] + [(pos + q, st) for q, st in h2]
         walk = walk[:pos] + walk[pos + 1 :]
-    return sel, p, diag
+    return val, sel, p, dropped
 
 
 def _moments(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -463,7 +522,7 @@ class SetL2M(Solver):
     capabilities = Capabilities(max_k=MAX_K, learned=True)
 
     def prepare(self) -> None:
-        shipped_model()  # weights (and torch) load once, outside solve_time_s
+        shipped_model()  # weights load once (NumPy, no torch), outside solve_time_s
 
     def solve(self, problem: Instance, options: SetL2MOptions) -> Decision:
         return shipped_model().predict(
