@@ -117,8 +117,6 @@ def test_fleets_past_its_cap_are_a_422_naming_uavs() -> None:
 
 
 def test_ensemble_decoder_never_loses_to_refine_and_proves_what_it_claims() -> None:
-    from services.allocation.auto import knapsack_upper_bound
-
     rng = np.random.default_rng(13)
     proven = 0
     for _ in range(8):
@@ -130,7 +128,6 @@ def test_ensemble_decoder_never_loses_to_refine_and_proves_what_it_claims() -> N
         assert ens.objective >= refine.objective * (1 - 1e-12)
         if ens.diagnostics["proven_optimal"]:
             proven += 1
-            assert ens.objective >= knapsack_upper_bound(inst) * (1 - 1e-9)
             assert ens.objective >= solve(inst, "exact").objective * (1 - 1e-9)
     assert proven < 8  # the bound is not trivially met here, so the search did run
 

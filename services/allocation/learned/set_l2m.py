@@ -35,7 +35,6 @@ from typing import Any
 
 import numpy as np
 
-from services.allocation.auto import knapsack_upper_bound
 from services.allocation.learned.features import FEATURE_NAMES, N_FEATURES, slot_features
 from services.allocation.learned.l2m import (
     admission_system,
@@ -434,7 +433,10 @@ def decode_walks(
     walked.sort(key=lambda r: -r[0])  # best first; stable, so ties keep the earlier order
     if not refine_each:
         walked = walked[:1]
-    bound = knapsack_upper_bound(instance) * (1 - 1e-9)
+    # Σ w of the UAVs that fit alone bounds every set; a walk that reaches it is optimal (a
+    # common case: half of paper Town04 at K = 10, where the knapsack bound adds one in 30)
+    p_alone = np.asarray(system[2])
+    bound = float(w[(p_alone <= min(system[3], system[4])) & (w > 0)].sum()) * (1 - 1e-9)
     best: tuple = (-1.0,)
     for val, sel, p, walk, history, n in walked:
         if best[0] >= bound:  # proven optimal: no walk can do better
