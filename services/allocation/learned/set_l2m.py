@@ -19,11 +19,15 @@ j, and ln(1 + a_ij a_ji) with a_ij = γ_i I_ij / H_i (a product ≥ 1 makes the 
 any power).
 
 The decoder is L2M's (`l2m.decode`, here `decode_walks`): admission in predicted order under the
-exact minimal-power test, so every decision is feasible by construction. Its default here,
-``refine``, then re-walks the winning order without each UAV it admitted (drop-one and refill,
-up to 3 rounds): where interference lets only a few UAVs in, one early wrong pick blocks the
-rest, and this undoes it at a few more exact tests (benchmarks/l2m_families.py reports both
-decoders).
+exact minimal-power test, so every decision is feasible by construction. ``refine`` then
+re-walks the winning order without each UAV it admitted (drop-one and refill, up to 3 rounds):
+where interference lets only a few UAVs in, one early wrong pick blocks the rest, and this
+undoes it at a few more exact tests. Where the network's order is confidently wrong, no
+drop-one fixes it (``refine``'s worst on held-out ``clustered`` at T = 60 s: 0.58 of the
+optimum), so the default, ``ensemble``, refines four walks, the network's two orders and the
+classic w/p⁰ and w orders (`classic_orders`), and keeps the best; it stops as soon as a walk
+reaches Σ w of the UAVs that fit alone, a bound no set exceeds (benchmarks/l2m_families.py
+reports every decoder).
 """
 
 from __future__ import annotations
@@ -182,7 +186,7 @@ class SetL2MSolver:
         epochs: int = 40,
         batch_size: int = 64,
         seed: int = 0,
-        decoder: str = "refine",
+        decoder: str = "ensemble",
     ) -> None:
         if decoder not in DECODERS:
             raise InvalidInput(
@@ -515,7 +519,7 @@ class SetL2M(Solver):
     """Permutation-invariant L2M, K ≤ 200; always feasible (exact-test decoder).
 
     Why the cap: the network serves any K, but the decoder's exact walks grow about as K·m³
-    (1.1 s at K = 200 on a tight budget, load ~20); `auto` is the solver for fleets.
+    (0.3–0.4 s of CPU at K = 200 on a tight budget with `ensemble`); `auto` serves fleets.
     """
 
     name = "l2m_set"
