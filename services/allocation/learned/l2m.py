@@ -98,19 +98,43 @@ def greedy_admit(
     system: tuple | None = None,
     cache: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
+    """`admit_walk` as arrays: (selected (K,) bool, minimal power_w (K,))."""
+    state = admit_walk(instance, order, start=start, history=history, system=system, cache=cache)
+    return state_arrays(instance, state)
+
+
+def state_arrays(instance: Instance, state: WalkState) -> tuple[np.ndarray, np.ndarray]:
+    """(selected (K,) bool, minimal power_w (K,)) of a walk's final state."""
+    members, best, _ = state
+    selected = np.zeros(instance.k, dtype=bool)
+    power_w = np.zeros(instance.k)
+    if members:
+        selected[members] = True
+        power_w[members] = np.minimum(best, instance.p_max_w)
+    return selected, power_w
+
+
+def admit_walk(
+    instance: Instance,
+    order: Sequence[int],
+    *,
+    start: WalkState | None = None,
+    history: list[tuple[int, WalkState]] | None = None,
+    system: tuple | None = None,
+    cache: dict | None = None,
+) -> WalkState:
     """Walk ``order`` and keep each UAV whose addition leaves the set feasible (exact test).
 
     Same test as ``feasibility.min_power`` (minimal powers from (I − D F) p = D σ² 1, positive and
     within P_max and P_sum), with the K × K system built once, so one admission costs one small
     dense solve instead of rebuilding the instance's arrays: about 10× faster at K = 10, which is
-    what keeps L2M under a millisecond. Returns (selected (K,) bool, minimal power_w (K,)).
+    what keeps L2M under a millisecond. Returns the final (members, minimal powers, Σ power).
     ``start`` resumes from a feasible state; ``history`` receives (position in ``order``, state
     just before) for every admission, so a caller can re-walk the tail without one member;
     ``system`` is `admission_system`'s tuple, built once for many walks of one instance;
     ``cache`` (a dict, per instance) remembers each tested set's outcome, so walks that meet the
     same set (set-L2M's re-walks) solve it once.
     """
-    k = instance.k
     a_full, b_full, p_alone, p_max, p_sum = system or admission_system(instance)
     cap = min(p_max, p_sum)
     members, best, used = (
@@ -142,12 +166,7 @@ def greedy_admit(
             if history is not None:
                 history.append((pos, (members, best, used)))
             members, best, used = idx, pl, total
-    selected = np.zeros(k, dtype=bool)
-    power_w = np.zeros(k)
-    if members:
-        selected[members] = True
-        power_w[members] = np.minimum(best, instance.p_max_w)
-    return selected, power_w
+    return members, best, used
 
 
 def _min_power(

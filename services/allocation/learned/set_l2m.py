@@ -33,6 +33,7 @@ reports every decoder).
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -42,9 +43,10 @@ import numpy as np
 from services.allocation.learned.features import FEATURE_NAMES, N_FEATURES, slot_features
 from services.allocation.learned.l2m import (
     admission_system,
+    admit_walk,
     decoder_orders,
-    greedy_admit,
     instance_arrays,
+    state_arrays,
     torch_threads,
 )
 from services.allocation.learned.persistence import load_arrays, save_arrays
@@ -423,6 +425,7 @@ def decode_walks(
     order_used, the index in ``orders`` of the walk that won, and its refined_without).
     """
     w = instance.weights
+    wl = w.tolist()
     system, cache = admission_system(instance), {}
     walked: list[tuple] = []
     seen: list[list[int]] = []
@@ -432,8 +435,8 @@ def decode_walks(
             continue
         seen.append(walk)
         history: list = []
-        sel, p = greedy_admit(instance, walk, history=history, system=system, cache=cache)
-        walked.append((float(w[sel].sum()), sel, p, walk, history, n))
+        state = admit_walk(instance, walk, history=history, system=system, cache=cache)
+        walked.append((_value(wl, state), state, walk, history, n))
     walked.sort(key=lambda r: -r[0])  # best first; stable, so ties keep the earlier order
     if not refine_each:
         walked = walked[:1]
@@ -442,38 +445,45 @@ def decode_walks(
     p_alone = np.asarray(system[2])
     bound = float(w[(p_alone <= min(system[3], system[4])) & (w > 0)].sum()) * (1 - 1e-9)
     best: tuple = (-1.0,)
-    for val, sel, p, walk, history, n in walked:
+    for val, state, walk, history, n in walked:
         if best[0] >= bound:  # proven optimal: no walk can do better
             break
-        val, sel, p, dropped = _refine(
-            instance, (system, cache), (val, sel, p), walk, history, members, passes, bound
+        val, state, dropped = _refine(
+            instance, (system, cache), (val, state), walk, history, members, passes, bound
         )
         if val > best[0] * (1 + 1e-12):  # ties: the earlier walk
-            best = (val, sel, p, n, dropped)
-    val, sel, p, n, dropped = best
+            best = (val, state, n, dropped)
+    val, state, n, dropped = best
+    sel, p = state_arrays(instance, state)
     return sel, p, {"order_used": n, "refined_without": dropped, "proven_optimal": val >= bound}
+
+
+def _value(wl: list[float], state: tuple) -> float:
+    """Σ w over a walk's members, correctly rounded (the same set gives the same float)."""
+    return math.fsum(wl[j] for j in state[0])
 
 
 def _refine(
     instance: Instance,
     shared: tuple[tuple, dict],
-    start: tuple[float, np.ndarray, np.ndarray],
+    start: tuple[float, tuple],
     walk: list[int],
     history: list,
     members: int,
     passes: int,
     bound: float = np.inf,
-) -> tuple[float, np.ndarray, np.ndarray, list[str]]:
+) -> tuple[float, tuple, list[str]]:
     """Up to ``passes`` rounds of drop-one and refill on one walk: the walk re-walked without
     each of its first ``members`` admitted UAVs, the best improvement kept, and again from there.
 
     The walk without member r agrees with the original up to r, so each re-walk resumes from the
     state just before r joined (`greedy_admit`'s history). ``shared``: the instance's admission
-    system and the cache of tested sets. Returns (value, selected, powers, dropped members' ids).
+    system and the cache of tested sets. ``start``: (value, walk state). Returns (value, the
+    best walk state, dropped members' ids).
     """
-    w = instance.weights
+    wl = instance.weights.tolist()
     system, cache = shared
-    val, sel, p = start
+    val, best = start
     dropped: list[str] = []
     for _ in range(passes if members > 0 else 0):
         if val >= bound:  # nothing beats a value at the upper bound
@@ -485,12 +495,12 @@ def _refine(
         found = None
         for pos, state in [h for h in history[:members] if h[0] < last_reject]:
             h2: list = []
-            s2, p2 = greedy_admit(
+            s2 = admit_walk(
                 instance, walk[pos + 1 :], start=state, system=system, cache=cache, history=h2
             )
-            v2 = float(w[s2].sum())
+            v2 = _value(wl, s2)
             if v2 > val * (1 + 1e-12):
-                val, sel, p = v2, s2, p2
+                val, best = v2, s2
                 found = (pos, h2)
                 if val >= bound:
                     break
@@ -500,7 +510,7 @@ def _refine(
         dropped.append(instance.ids[walk[pos]])
         history = [h for h in history if h[0] < pos] + [(pos + q, st) for q, st in h2]
         walk = walk[:pos] + walk[pos + 1 :]
-    return val, sel, p, dropped
+    return val, best, dropped
 
 
 def _moments(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
