@@ -96,18 +96,45 @@ def greedy_admit(
     start: WalkState | None = None,
     history: list[tuple[int, WalkState]] | None = None,
     system: tuple | None = None,
+    cache: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
+    """`admit_walk` as arrays: (selected (K,) bool, minimal power_w (K,))."""
+    state = admit_walk(instance, order, start=start, history=history, system=system, cache=cache)
+    return state_arrays(instance, state)
+
+
+def state_arrays(instance: Instance, state: WalkState) -> tuple[np.ndarray, np.ndarray]:
+    """(selected (K,) bool, minimal power_w (K,)) of a walk's final state."""
+    members, best, _ = state
+    selected = np.zeros(instance.k, dtype=bool)
+    power_w = np.zeros(instance.k)
+    if members:
+        selected[members] = True
+        power_w[members] = np.minimum(best, instance.p_max_w)
+    return selected, power_w
+
+
+def admit_walk(
+    instance: Instance,
+    order: Sequence[int],
+    *,
+    start: WalkState | None = None,
+    history: list[tuple[int, WalkState]] | None = None,
+    system: tuple | None = None,
+    cache: dict | None = None,
+) -> WalkState:
     """Walk ``order`` and keep each UAV whose addition leaves the set feasible (exact test).
 
     Same test as ``feasibility.min_power`` (minimal powers from (I − D F) p = D σ² 1, positive and
     within P_max and P_sum), with the K × K system built once, so one admission costs one small
     dense solve instead of rebuilding the instance's arrays: about 10× faster at K = 10, which is
-    what keeps L2M under a millisecond. Returns (selected (K,) bool, minimal power_w (K,)).
+    what keeps L2M under a millisecond. Returns the final (members, minimal powers, Σ power).
     ``start`` resumes from a feasible state; ``history`` receives (position in ``order``, state
     just before) for every admission, so a caller can re-walk the tail without one member;
-    ``system`` is `admission_system`'s tuple, built once for many walks of one instance.
+    ``system`` is `admission_system`'s tuple, built once for many walks of one instance;
+    ``cache`` (a dict, per instance) remembers each tested set's outcome, so walks that meet the
+    same set (set-L2M's re-walks) solve it once.
     """
-    k = instance.k
     a_full, b_full, p_alone, p_max, p_sum = system or admission_system(instance)
     cap = min(p_max, p_sum)
     members, best, used = (
@@ -125,21 +152,34 @@ def greedy_admit(
             members, best, used = [i], [p_alone[i]], p_alone[i]
             continue
         idx = [*members, i]
-        _, _, p, info = dgesv(a_full[idx][:, idx], b_full[idx])
-        if info != 0:
-            continue
-        pl = p.tolist()
-        total = sum(pl)
-        if min(pl) >= 0.0 and max(pl) <= p_max and total <= p_sum:  # False for NaN too
+        if cache is None:
+            pl = _min_power(a_full, b_full, idx, p_max, p_sum)
+        else:
+            key = frozenset(idx)
+            if key not in cache:
+                found = _min_power(a_full, b_full, idx, p_max, p_sum)
+                cache[key] = None if found is None else dict(zip(idx, found, strict=True))
+            hit = cache[key]
+            pl = None if hit is None else [hit[j] for j in idx]
+        if pl is not None:
+            total = sum(pl)
             if history is not None:
                 history.append((pos, (members, best, used)))
             members, best, used = idx, pl, total
-    selected = np.zeros(k, dtype=bool)
-    power_w = np.zeros(k)
-    if members:
-        selected[members] = True
-        power_w[members] = np.minimum(best, instance.p_max_w)
-    return selected, power_w
+    return members, best, used
+
+
+def _min_power(
+    a_full: np.ndarray, b_full: np.ndarray, idx: list[int], p_max: float, p_sum: float
+) -> list[float] | None:
+    """The minimal powers of set ``idx`` (in its order), or None where the set is infeasible."""
+    _, _, p, info = dgesv(a_full[idx][:, idx], b_full[idx])
+    if info != 0:
+        return None
+    pl = p.tolist()
+    if min(pl) >= 0.0 and max(pl) <= p_max and sum(pl) <= p_sum:  # False for NaN too
+        return pl
+    return None
 
 
 DECODERS = ("proba", "expected", "best")
