@@ -18,6 +18,10 @@ seeds of ``benchmarks/qa_open.py`` or the pre-registered block 7000–7099):
   a margin under the 5 % target; ``qa_open.calibrate``) into ``services/qa/calibration.json``.
 - ``fresh50`` 50–52 and ``fresh60`` 60–62: evaluation blocks, each measured once with the
   shipped default threshold.
+- ``fresh70`` 70–72 (committed 2026-12-22, session 11, before any run on it): the block for
+  the index-fusion / support / confidence changes of that session, measured once after the
+  calibration refit; 60–62 is re-measured beside it for comparison only.
+- ``dev`` 0–2: what those changes were developed on (``--seeds`` picks a subset).
 
     nice -n 10 python -m benchmarks.qa_http --split calibration --calibrate
     nice -n 10 python -m benchmarks.qa_http --split fresh50
@@ -44,6 +48,7 @@ from benchmarks.qa_open import FRAMES_PER_UAV, PRESETS, calibrate, markdown, sum
 
 SPLITS = {
     "dev": [0, 1, 2], "calibration": [10, 11], "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
+    "fresh70": [70, 71, 72],
 }  # fmt: skip
 BATCH = 100
 PORT_BASE = 18100  # this session's port range (181xx); --port-base for a second run beside it
@@ -161,7 +166,10 @@ def run_seed(
         return rows, info
     finally:
         stack.stop()
-        shutil.rmtree(tmp, ignore_errors=True)
+        if os.environ.get("LAQA_QA_HTTP_KEEP"):  # development: keep the stack's data to inspect
+            say(f"kept {tmp}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict[str, Any]]:
@@ -184,12 +192,14 @@ def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict
 def run(
     *, split: str, presets: list[str] | None = None, per_family: int = 5,
     out: Path | None = None, calibrate_to: Path | None = None, say: Any = print,
-    port_base: int = PORT_BASE, withheld: bool = False,
+    port_base: int = PORT_BASE, withheld: bool = False, seeds: list[int] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """One split over HTTP; returns the summary (JSON / Markdown under ``out``)."""
     os.environ["LAQA_RATE_LIMIT_PER_MINUTE"] = "0"  # measure answers, not the limiter
     presets = list(presets or PRESETS)
-    seeds = SPLITS[split]
+    if seeds is not None and not set(seeds) <= set(SPLITS[split]):
+        raise ValueError(f"--seeds {seeds} are not all in split {split!r} {SPLITS[split]}")
+    seeds = list(seeds) if seeds is not None else SPLITS[split]
     rows: list[dict[str, Any]] = []
     scenarios = []
     slot = 0
@@ -263,6 +273,7 @@ def main() -> None:
         "and apply the shipped calibration table to the rows afterwards",
     )
     ap.add_argument("--port-base", type=int, default=PORT_BASE)
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="a subset of the split")
     ap.add_argument(
         "--rescore",
         type=Path,
@@ -281,7 +292,7 @@ def main() -> None:
     result = run(
         split=args.split, presets=args.presets, per_family=args.per_family, out=args.out,
         calibrate_to=CALIBRATION_FILE if args.calibrate else None, port_base=args.port_base,
-        withheld=args.withheld,
+        withheld=args.withheld, seeds=args.seeds,
     )  # fmt: skip
     print(result["markdown"])
     if "calibration" in result:
