@@ -81,6 +81,8 @@ class Mention:
     position: tuple[float, float, float] | None = None
     radius_m: float | None = None
     score: float | None = None
+    # a caption phrase merged with a detection: the detector's word for the same object
+    alias: str | None = field(default=None, compare=False)
 
 
 @dataclass

@@ -3,7 +3,9 @@
 The scheme is the one ConceptGraphs / Hydra-style mapping uses for posed observations, cut to
 what captions allow: a new observation joins the existing instance that is of the *same kind*
 (cosine similarity of the phrase embeddings ≥ :data:`SAME_KIND_SIMILARITY`, or
-:data:`PRECISE_SAME_KIND_SIMILARITY` when both are placed within 10 m) and *close in
+:data:`PRECISE_SAME_KIND_SIMILARITY` when both are placed within 10 m, or
+:data:`CLOSE_SAME_KIND_SIMILARITY` when two detections lie within :data:`CLOSE_M`; a caption
+phrase merged with a detection also counts as the detector's word) and *close in
 space* (centre distance ≤ the gate ``sqrt(r_obs² + r_inst²) + GATE_MARGIN_M``, which grows
 with both uncertainties), else it starts a new instance. The mentions of one frame are
 assigned jointly by the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``), so two
@@ -28,6 +30,12 @@ COLOUR_CONFLICT_PENALTY = 0.2  # a "white car" joins a "black car" one only if t
 # "sedan" and a "car" detected on the same metre are one thing (car / sedan .69).
 PRECISE_RADIUS_M = 10.0
 PRECISE_SAME_KIND_SIMILARITY = 0.6
+# Two detections within a detection's own uncertainty of each other are one thing even when
+# the words differ as much as a kind and its generic name do (taxi / car .52, taxi / vehicle
+# .54: a detector that calls the taxi "car" in some frames); a person beside a car (.40) or a
+# scooter (.45) stays apart. Two objects of one kind closer than this already fuse (the gate).
+CLOSE_M = 3.0
+CLOSE_SAME_KIND_SIMILARITY = 0.5
 GATE_MARGIN_M = 5.0
 GRID_CELL_M = 64.0
 MAX_INSTANCE_RADIUS_M = 250.0
@@ -45,6 +53,9 @@ class FusedMention:
     z: float
     radius_m: float
     colour: str | None = None
+    # a detector's word for the object a caption phrase names (caption + detection merged in
+    # one frame): the mention is of the same kind as a track called either word
+    alias: tuple[str, np.ndarray] | None = None
 
 
 @dataclass
@@ -178,6 +189,8 @@ class Fuser:
             return []
         for m in mentions:
             self._vecs.setdefault(m.phrase, m.vec)
+            if m.alias is not None:
+                self._vecs.setdefault(*m.alias)
         reach = max(m.radius_m for m in mentions) + self.max_radius_m + GATE_MARGIN_M
         spots = {(m.x, m.y) for m in mentions}  # a caption's mentions share the footprint
         cands = sorted({i for x, y in spots for i in self.grid.near(x, y, reach)})
@@ -209,6 +222,13 @@ class Fuser:
             self.max_radius_m = max(self.max_radius_m, t.radius_m)
         return result
 
+    def _kind_sim(self, m: FusedMention, t: Track) -> float:
+        """How alike the mention's words and the track's label are (1: a word it was called)."""
+        words = (m.phrase,) if m.alias is None else (m.phrase, m.alias[0])
+        if any(w in t.labels for w in words):
+            return 1.0
+        return max(self._sim(w, t.vec_key) for w in words)
+
     def _cost(self, mentions: Sequence[FusedMention], cands: Sequence[int]) -> list[list[float]]:
         """``(mentions, candidates)`` cost: (1 − similarity) + distance / gate; gated pairs
         and pairs of another kind are infeasible."""
@@ -223,11 +243,15 @@ class Fuser:
                 if dist > gate:
                     row.append(_INFEASIBLE)
                     continue
-                sim = 1.0 if m.phrase in t.labels else self._sim(m.phrase, t.vec_key)
+                sim = self._kind_sim(m, t)
                 if m.colour and t.colour and m.colour != t.colour:
                     sim -= COLOUR_CONFLICT_PENALTY
                 precise = m_precise and t.radius_m <= PRECISE_RADIUS_M
-                if sim < (PRECISE_SAME_KIND_SIMILARITY if precise else SAME_KIND_SIMILARITY):
+                floor = SAME_KIND_SIMILARITY
+                if precise:
+                    floor = CLOSE_SAME_KIND_SIMILARITY if dist <= CLOSE_M else floor
+                    floor = min(floor, PRECISE_SAME_KIND_SIMILARITY)
+                if sim < floor:
                     row.append(_INFEASIBLE)
                     continue
                 row.append((1.0 - min(sim, 1.0)) + dist / gate)

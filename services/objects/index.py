@@ -148,9 +148,9 @@ def _merge_with_detections(
         if sim[r, c] >= FRAME_MERGE_SIMILARITY:
             m, d = caption[r], dets[c]
             attrs = {**d.attributes, **m.attributes}  # the caption's words win per kind
-            merged.append(
-                Mention(m.phrase, attrs, "caption+detection", d.position, d.radius_m, d.score)
-            )
+            alias = d.phrase if d.phrase != m.phrase else None  # the detector's word
+            both = "caption+detection"
+            merged.append(Mention(m.phrase, attrs, both, d.position, d.radius_m, d.score, alias))
             used_c.add(r)
             used_d.add(c)
     merged += [m for i, m in enumerate(caption) if i not in used_c]
@@ -185,7 +185,8 @@ def _collect(session: Session, frames: Sequence[Frame], embedder: Any) -> list[_
             x, y, z = m.position if m.position is not None else (f.x, f.y, 0.0)
             r = m.radius_m or (DETECTION_RADIUS_M if m.position is not None else cap_r)
             colours = m.attributes.get("colour") or [None]
-            fused.append(FusedMention(m.phrase, vecs[m.phrase], x, y, z, r, colours[0]))
+            alias = (m.alias, vecs[m.alias]) if m.alias else None
+            fused.append(FusedMention(m.phrase, vecs[m.phrase], x, y, z, r, colours[0], alias))
         out.append(_FrameMentions(f, int(rounds.get(f.id, 0)), mentions, fused))
     return out
 

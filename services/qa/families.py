@@ -21,6 +21,7 @@ from services.qa.spans import uav_matches
 NEAR_M = 40.0  # "near", "next to": centres within this (plus both radii)
 SECTOR_M = 250.0  # "north of X": how far a compass relation reaches
 BETWEEN_M = 25.0  # "between A and B": off the A–B segment by at most this
+NEAREST_MARGIN_M = 10.0  # "nearest X": a runner-up this much further leaves no doubt
 MIN_COUNT_OBS = 2  # an instance seen once is a likely caption error: not counted
 
 
@@ -122,11 +123,11 @@ class Reader:
         found = found if all_instances else primary(found)
         if self.p.relation in (None, "nearest") or self.p.reference is None:
             return found
-        refs = self._find(self.p.reference, windowed=False)
+        refs = primary(self._find(self.p.reference, windowed=False))
         if not refs:
             self.note = f"I never saw the {self.p.reference.text}"
             return []
-        return [i for i in found if self._related(i, refs[0])]
+        return [i for i in found if self._related(i, strongest(refs))]
 
     def _related(self, inst: Instance, ref: Instance, ref2: Instance | None = None) -> bool:
         if inst.id == ref.id and inst.source == ref.source:
@@ -216,7 +217,7 @@ class Reader:
         found = self._subject()
         if not found:
             return self._none(self.p.target_text)
-        best = found[0]
+        best = strongest(found)
         pos = [round(v, 3) for v in best.position]
         return ReaderAnswer(
             "where",
@@ -250,10 +251,8 @@ class Reader:
         found = self._subject(all_instances=True)
         located = any(i.located for i in found)  # the memory's frames carry detections
         solid = [
-            i for i in found
-            if i.source == "index"
-            or (i.observations >= MIN_COUNT_OBS and (i.located > 0 or not located))
-        ]  # fmt: skip
+            i for i in found if i.observations >= MIN_COUNT_OBS and (i.located > 0 or not located)
+        ]
         n = len(solid)
         noun = self.p.target_text or "thing"
         return ReaderAnswer(
@@ -280,7 +279,7 @@ class Reader:
         found = self._subject()
         if not found:
             return self._none(self.p.target_text)
-        best = found[0]
+        best = strongest(found)
         frame_s = conf.frame_period(best)
         total = sum(b - a + frame_s for a, b in best.intervals)
         return ReaderAnswer(
@@ -322,16 +321,19 @@ class Reader:
         refs = primary(self._find(ref_t, windowed=False))
         if not refs:
             return self._none(ref_t.text)
-        ref = refs[0]
-        ref2 = None
+        ref = strongest(refs)
+        ref2, margin = None, 1.0
         if self.p.relation == "between":
-            if self.p.reference2 is None or not (r2 := self._find(self.p.reference2)):
+            if self.p.reference2 is None or not (r2 := primary(self._find(self.p.reference2))):
                 return self._none(self.p.reference2.text if self.p.reference2 else "second place")
-            ref2 = r2[0]
+            ref2 = strongest(r2)
         if self.p.relation == "nearest":
             cands = [i for i in primary(self._find(self.p.target)) if i.id != ref.id]
             cands.sort(key=lambda i: i.distance_m(ref.position))
             found = cands[:1]
+            if len(cands) > 1:  # a runner-up about as near: the pick rests on metres of error
+                gap = cands[1].distance_m(ref.position) - cands[0].distance_m(ref.position)
+                margin = min(1.0, gap / (NEAREST_MARGIN_M + ref.radius_m + cands[0].radius_m))
         else:
             reach = SECTOR_M if self.p.relation in ("north", "south", "east", "west") else (
                 NEAR_M + 3 * ref.radius_m)  # fmt: skip
@@ -354,7 +356,7 @@ class Reader:
             f"{'is' if len(names) == 1 else 'are'} {_rel_words(self.p.relation)} the {ref_t.text}.",
             attribute=found[0].name, position=[round(v, 3) for v in found[0].position],
             uav_ids=sorted({u for i in found for u in i.uav_ids}), objects=_objects(found),
-            supporting_ids=_frames(found), confidence=conf.presence(found[:1]),
+            supporting_ids=_frames(found), confidence=conf.presence(found[:1]) * margin,
         )  # fmt: skip
 
     def _describe(self) -> ReaderAnswer:
@@ -383,12 +385,23 @@ def primary(found: list[Instance]) -> list[Instance]:
 
     A lone caption error (a hallucinated or mis-coloured mention) becomes an instance of its
     own with one or two observations; next to an instance seen in dozens of frames it is noise.
+    An instance a detector placed in at least two frames is independent evidence of a thing
+    (the second car of "the car next to the truck"), whatever the best one's count.
     """
     if not found:
         return found
     best = max(i.observations for i in found)
     floor = max(2, 0.3 * best) if best >= 3 else 1
-    return [i for i in found if i.observations >= floor or i.source == "index"]
+    return [
+        i for i in found
+        if i.observations >= floor or (i.located > 0 and i.observations >= MIN_COUNT_OBS)
+    ]  # fmt: skip
+
+
+def strongest(found: list[Instance]) -> Instance:
+    """The instance "the X" most likely means: placed by a detector, then seen most often (a
+    caption error that matched the words exactly is not the thing the question names)."""
+    return max(found, key=lambda i: (i.located > 0, i.observations, i.similarity))
 
 
 def read_family(parsed: ParsedQuestion, source: ObjectSource) -> ReaderAnswer:

@@ -550,10 +550,11 @@ def _corroborate(inst: Instance, sightings: dict[int, list[_Seen]]) -> Instance 
         kept = [s for s in kept if s.uav_id in located]
     if not kept:
         return None
+    inst.located = sum(1 for s in kept if s.source != "caption")
+    inst.intervals = merge_intervals([s.time for s in kept])  # the frame path's gap, not 10 s
     if len(kept) == len(seen):
         return inst
     inst.uav_ids = sorted({s.uav_id for s in kept})
-    inst.intervals = merge_intervals([s.time for s in kept])
     inst.frame_ids = list(dict.fromkeys(s.frame_id for s in kept))
     inst.observations = len(kept)
     return inst

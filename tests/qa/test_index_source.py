@@ -32,11 +32,20 @@ def _ask(env, question: str, **kw):
         )  # fmt: skip
 
 
+def _count(env) -> int:
+    ans = _ask(env, "How many fire trucks were seen?")
+    assert any(t.get("tool") == "search_objects" for t in ans.trace)
+    assert ans.objects and {o.source for o in ans.objects} == {"index"}
+    return ans.count if ans.type == "count" else ans.best_guess["count"]
+
+
 def test_counts_and_uav_sets_come_from_the_index(indexed):
-    count = _ask(indexed, "How many fire trucks were seen?")
-    assert any(t.get("tool") == "search_objects" for t in count.trace)
-    assert count.objects and {o.source for o in count.objects} == {"index"}
-    assert (count.count if count.type == "count" else count.best_guess["count"]) == 2
+    # the truck on the bridge is one caption mention: a likely error, not counted (the frame
+    # path's rule) until a second frame shows it
+    assert _count(indexed) == 1
+    indexed.upload([("uav-02", 1, 131.0, (702.0, 201.0, 42.0), "A red fire truck on a bridge.")],
+                   start_index=100)  # fmt: skip
+    assert _count(indexed) == 2
     which = _ask(indexed, "Which drones saw a fire truck?")
     got = which.uav_ids if which.type == "which" else which.best_guess["uav_ids"]
     assert got == ["uav-01", "uav-02"]
