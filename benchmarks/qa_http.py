@@ -175,11 +175,10 @@ def run_seed(
 def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict[str, Any]]:
     """Rows of a calibrating run (every answer withheld) as the refitted map and threshold
     would have answered them: a withheld answer at or above the threshold is given."""
-    import numpy as np
+    from benchmarks.qa_open import calibrated_rows
 
     out = []
-    for r in rows:
-        cal = round(float(np.interp(float(r["raw"] or 0.0), table["raw"], table["calibrated"])), 4)
+    for r, cal in zip(rows, calibrated_rows(rows, table).tolist(), strict=True):
         if r["type"] != "unknown":  # calibrated 1.0: answered even at min_confidence 1.0
             out.append(r)
         elif r["withheld"] and cal >= table["unknown_below"]:
@@ -248,6 +247,24 @@ def rescore(path: Path, table: dict[str, Any], out: Path | None = None) -> dict[
     return result
 
 
+def refit(path: Path, calibrate_to: Path, out: Path | None = None) -> dict[str, Any]:
+    """Refit the calibration from a ``--calibrate`` run's saved rows (no new ingestion): the
+    rows' raw scores and judgements, the withheld answers restored to ``unknown`` first."""
+    data = json.loads(path.read_text())
+    rows = [{**r, "type": "unknown"} if r.get("withheld") else r for r in data["rows"]]
+    table = calibrate(rows, calibrate_to)
+    rows = at_threshold(rows, table)
+    summary = summarise(rows)
+    md = markdown(summary, data["split"], data["seeds"], data["presets"]).replace(
+        "(extractive", f"(HTTP, object index; refitted threshold {table['unknown_below']}"
+    )
+    result = {**{k: data[k] for k in ("split", "seeds", "presets", "path", "scenarios")},
+              "load_avg": data.get("load_avg"), "calibration": table, "at_threshold": summary,
+              "markdown": md}  # fmt: skip
+    _write(out, data["split"], result, rows)
+    return result
+
+
 def _write(out: Path | None, split: str, result: dict[str, Any], rows: list[Any]) -> None:
     """``qa_http_<split>.json`` (the result and its rows) and ``.md`` under ``out``, if given."""
     if out is None:
@@ -280,11 +297,21 @@ def main() -> None:
         default=None,
         help="a --withheld run's JSON: score it with services/qa/calibration.json",
     )
+    ap.add_argument(
+        "--refit",
+        type=Path,
+        default=None,
+        help="a --calibrate run's JSON: refit services/qa/calibration.json from its rows",
+    )
     args = ap.parse_args()
     if args.calibrate and args.split != "calibration":
         ap.error("--calibrate fits on the calibration split only")
     from services.qa.confidence import CALIBRATION_FILE
 
+    if args.refit is not None:
+        result = refit(args.refit, CALIBRATION_FILE, args.out)
+        print(result["markdown"], "\nunknown_below:", result["calibration"]["unknown_below"])
+        return
     if args.rescore is not None:
         result = rescore(args.rescore, json.loads(CALIBRATION_FILE.read_text()), args.out)
         print(result["markdown"])

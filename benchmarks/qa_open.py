@@ -152,14 +152,53 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def calibrate(rows: list[dict[str, Any]], path: Path) -> dict[str, Any]:
-    """Isotonic map raw → P(correct) and the lowest threshold keeping confidently wrong low."""
+MIN_FAMILY_ROWS = 15  # a parsed family with fewer calibration answers uses the pooled map
+
+
+def answer_family(question: str | None) -> str | None:
+    """The family the service parses from a question (what it calibrates by; no ground truth)."""
+    if not question:
+        return None
+    from services.qa.parser import parse_question
+
+    return str(parse_question(question).family)
+
+
+def _isotonic(raw: np.ndarray, ok: np.ndarray) -> dict[str, list[float]]:
     from sklearn.isotonic import IsotonicRegression
 
+    iso = IsotonicRegression(y_min=0.0, y_max=1.0, out_of_bounds="clip").fit(raw, ok)
+    return {
+        "raw": [float(x) for x in iso.X_thresholds_],
+        "calibrated": [float(y) for y in iso.y_thresholds_],
+    }
+
+
+def calibrated_rows(rows: list[dict[str, Any]], table: dict[str, Any]) -> np.ndarray:
+    """Each row's calibrated confidence under ``table``, as ``confidence.finalise`` gives it."""
+    from services.qa.confidence import apply_table
+
+    return np.array([
+        apply_table(table, float(r["raw"] or 0.0), answer_family(r.get("question")))
+        for r in rows
+    ])  # fmt: skip
+
+
+def calibrate(rows: list[dict[str, Any]], path: Path) -> dict[str, Any]:
+    """Isotonic maps raw → P(correct), one per parsed family with at least
+    :data:`MIN_FAMILY_ROWS` answers and a pooled one, and the lowest threshold keeping
+    confidently wrong low (rule unchanged: the most answered right with confidently wrong
+    ≤ :data:`TARGET_CONFIDENTLY_WRONG` on these rows)."""
     raw = np.array([float(r["raw"] or 0.0) for r in rows])
     ok = np.array([float(r["would_be_correct"]) for r in rows])
-    iso = IsotonicRegression(y_min=0.0, y_max=1.0, out_of_bounds="clip").fit(raw, ok)
-    cal = np.round(iso.predict(raw), 4)  # as the service rounds it (confidence.calibrated)
+    keys = [answer_family(r.get("question")) for r in rows]
+    families = {}
+    for fam in sorted({k for k in keys if k}):
+        idx = [i for i, k in enumerate(keys) if k == fam]
+        if len(idx) >= MIN_FAMILY_ROWS:
+            families[fam] = _isotonic(raw[idx], ok[idx])
+    pooled = _isotonic(raw, ok)
+    cal = calibrated_rows(rows, {**pooled, "families": families})
     best = (1.0, -1.0)
     for t in sorted(set(np.round(cal, 4))) + [1.01]:
         answered = cal >= t
@@ -168,8 +207,8 @@ def calibrate(rows: list[dict[str, Any]], path: Path) -> dict[str, Any]:
         if wrong <= TARGET_CONFIDENTLY_WRONG and acc > best[1]:
             best = (float(t), acc)
     table = {
-        "raw": [float(x) for x in iso.X_thresholds_],
-        "calibrated": [float(y) for y in iso.y_thresholds_],
+        **pooled,
+        "families": families,
         "unknown_below": round(best[0], 4),
         "fitted_on": sorted({(r["preset"], r["seed"]) for r in rows}),
         "n": len(rows),

@@ -177,7 +177,7 @@ def _family_answer(
     trace: list[dict[str, Any]] = [{"step": "parse", **parsed.as_dict()}]
     ans = read_family(parsed, source)
     trace.extend({"round": 1, **t} for t in getattr(source, "trace", []))
-    ans, guess = conf.finalise(ans, threshold=unknown_below)
+    ans, guess = conf.finalise(ans, threshold=unknown_below, family=parsed.family)
     trace.append({"step": "answer", "type": ans.type, "confidence": ans.confidence,
                   "supporting": ans.supporting_ids[:50], **({"best_guess": guess} if guess
                                                             else {})})  # fmt: skip
@@ -284,7 +284,7 @@ def _extractive(
     usable = [ev for ev in pool.all() if ev.memory_id not in rejected]
     ans = read(parsed, usable, lexicon=lex)
     ans.confidence = _frame_confidence(ans, pool)
-    ans, guess = conf.finalise(ans, threshold=unknown_below)
+    ans, guess = conf.finalise(ans, threshold=unknown_below, family=parsed.family)
     trace.append(
         {"step": "answer", "type": ans.type, "match": ans.match, "supporting": ans.supporting_ids,
          "confidence": ans.confidence, **({"best_guess": guess} if guess else {})}

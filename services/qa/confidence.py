@@ -4,7 +4,8 @@ Each family gives a raw score from its evidence (how many observations back it, 
 colour observations agree, how far apart two first sightings are, whether the memory was empty);
 :func:`calibrated` maps it to a probability of being right with an isotonic fit
 (``sklearn.isotonic``) made on calibration seeds only (``benchmarks/qa_open.py --calibrate``,
-stored in ``calibration.json`` beside this module), and :func:`finalise` turns an answer whose
+stored in ``calibration.json`` beside this module; one map per parsed question family with
+enough calibration answers, a pooled one for the rest), and :func:`finalise` turns an answer whose
 calibrated confidence is below ``UNKNOWN_BELOW`` (chosen on the same seeds) into ``unknown``,
 keeping the best guess.
 """
@@ -76,10 +77,12 @@ def _table() -> dict[str, Any]:
         return {}
 
 
-def calibrated(raw: float) -> float:
-    """The calibration seeds' isotonic map of a raw score (identity until calibrated)."""
-    table = _table()
-    xs, ys = table.get("raw"), table.get("calibrated")
+def apply_table(table: dict[str, Any], raw: float, family: str | None = None) -> float:
+    """``table``'s isotonic map of a raw score: the map fitted on the question's parsed family
+    when the table has one (the families' raw scores are on different scales: presence tops
+    out near 0.9, which and when at 1.0), else the pooled map; identity without a table."""
+    fitted = (table.get("families") or {}).get(family or "") or table
+    xs, ys = fitted.get("raw"), fitted.get("calibrated")
     if not xs or not ys:
         return round(max(0.0, min(1.0, raw)), 4)
     import numpy as np
@@ -87,17 +90,25 @@ def calibrated(raw: float) -> float:
     return round(float(np.interp(raw, xs, ys)), 4)
 
 
+def calibrated(raw: float, family: str | None = None) -> float:
+    """The calibration seeds' isotonic map of a raw score (identity until calibrated)."""
+    return apply_table(_table(), raw, family)
+
+
 def unknown_below() -> float:
     return float(_table().get("unknown_below", DEFAULT_UNKNOWN_BELOW))
 
 
-def finalise(ans: ReaderAnswer, *, threshold: float | None = None) -> tuple[ReaderAnswer, dict]:
-    """Calibrate ``ans.confidence``; below the threshold, ``unknown`` with the best guess.
+def finalise(
+    ans: ReaderAnswer, *, threshold: float | None = None, family: str | None = None
+) -> tuple[ReaderAnswer, dict]:
+    """Calibrate ``ans.confidence`` (``family``: the parsed question's); below the threshold,
+    ``unknown`` with the best guess.
 
     Returns the answer to give and the best guess (its typed fields) when it was withheld.
     """
     raw = 0.0 if ans.confidence is None else float(ans.confidence)
-    ans.confidence = calibrated(raw)
+    ans.confidence = calibrated(raw, family)
     limit = unknown_below() if threshold is None else threshold
     if ans.type == "unknown" or ans.confidence >= limit:
         return ans, {}

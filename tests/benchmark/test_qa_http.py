@@ -64,3 +64,22 @@ def test_a_refit_with_no_feasible_threshold_is_not_written(tmp_path) -> None:
     table = calibrate(rows, tmp_path / "cal.json")
     assert not table["feasible"] and table["unknown_below"] > 1.0
     assert not (tmp_path / "cal.json").exists()
+
+
+def test_each_parsed_family_gets_its_own_map(tmp_path) -> None:
+    """Presence tops out near 0.8 and is right; which scores 1.0 and is right half the time:
+    one pooled map would rank them the other way round."""
+    from benchmarks.qa_open import MIN_FAMILY_ROWS, answer_family
+    from services.qa.confidence import apply_table
+
+    rows = [{"preset": "p", "seed": 1, "question": "Did you see a red car?", "raw": 0.8,
+             "would_be_correct": True} for _ in range(MIN_FAMILY_ROWS)]  # fmt: skip
+    rows += [{"preset": "p", "seed": 1, "question": "Which drones saw the red car?", "raw": 1.0,
+              "would_be_correct": i % 2 == 0} for i in range(MIN_FAMILY_ROWS)]  # fmt: skip
+    table = calibrate(rows, tmp_path / "cal.json")
+    yes_no, which = answer_family(rows[0]["question"]), answer_family(rows[-1]["question"])
+    assert set(table["families"]) == {yes_no, which}
+    assert apply_table(table, 0.8, yes_no) == 1.0
+    assert apply_table(table, 1.0, which) == round(8 / 15, 4)  # 8 of the 15 right
+    assert table["unknown_below"] == 1.0  # only the presence answers pass
+    assert apply_table(table, 0.8, "count") < 1.0  # a family without a map: the pooled one
