@@ -80,8 +80,12 @@ def _table() -> dict[str, Any]:
 def apply_table(table: dict[str, Any], raw: float, family: str | None = None) -> float:
     """``table``'s isotonic map of a raw score: the map fitted on the question's parsed family
     when the table has one (the families' raw scores are on different scales: presence tops
-    out near 0.9, which and when at 1.0), else the pooled map; identity without a table."""
+    out near 0.9, which and when at 1.0), else the pooled map; identity without a table. A
+    score below every one the family's map was fitted on (an empty memory's "no") is outside
+    what the family's calibration answers showed: the pooled map answers for it."""
     fitted = (table.get("families") or {}).get(family or "") or table
+    if fitted is not table and fitted.get("raw") and raw < fitted["raw"][0]:
+        fitted = table
     xs, ys = fitted.get("raw"), fitted.get("calibrated")
     if not xs or not ys:
         return round(max(0.0, min(1.0, raw)), 4)

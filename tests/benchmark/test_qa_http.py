@@ -83,3 +83,5 @@ def test_each_parsed_family_gets_its_own_map(tmp_path) -> None:
     assert apply_table(table, 1.0, which) == round(8 / 15, 4)  # 8 of the 15 right
     assert table["unknown_below"] == 1.0  # only the presence answers pass
     assert apply_table(table, 0.8, "count") < 1.0  # a family without a map: the pooled one
+    # below what the family's map saw (an empty memory's "no"): the pooled map
+    assert apply_table(table, 0.3, yes_no) == apply_table(table, 0.3, None) < 1.0
