@@ -18,6 +18,10 @@ seeds of ``benchmarks/qa_open.py`` or the pre-registered block 7000–7099):
   a margin under the 5 % target; ``qa_open.calibrate``) into ``services/qa/calibration.json``.
 - ``fresh50`` 50–52 and ``fresh60`` 60–62: evaluation blocks, each measured once with the
   shipped default threshold.
+- ``fresh70`` 70–72 (committed 2026-12-22, session 11, before any run on it): the block for
+  the index-fusion / support / confidence changes of that session, measured once after the
+  calibration refit; 60–62 is re-measured beside it for comparison only.
+- ``dev`` 0–2: what those changes were developed on (``--seeds`` picks a subset).
 
     nice -n 10 python -m benchmarks.qa_http --split calibration --calibrate
     nice -n 10 python -m benchmarks.qa_http --split fresh50
@@ -44,6 +48,7 @@ from benchmarks.qa_open import FRAMES_PER_UAV, PRESETS, calibrate, markdown, sum
 
 SPLITS = {
     "dev": [0, 1, 2], "calibration": [10, 11], "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
+    "fresh70": [70, 71, 72],
 }  # fmt: skip
 BATCH = 100
 PORT_BASE = 18100  # this session's port range (181xx); --port-base for a second run beside it
@@ -161,17 +166,19 @@ def run_seed(
         return rows, info
     finally:
         stack.stop()
-        shutil.rmtree(tmp, ignore_errors=True)
+        if os.environ.get("LAQA_QA_HTTP_KEEP"):  # development: keep the stack's data to inspect
+            say(f"kept {tmp}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict[str, Any]]:
     """Rows of a calibrating run (every answer withheld) as the refitted map and threshold
     would have answered them: a withheld answer at or above the threshold is given."""
-    import numpy as np
+    from benchmarks.qa_open import calibrated_rows
 
     out = []
-    for r in rows:
-        cal = round(float(np.interp(float(r["raw"] or 0.0), table["raw"], table["calibrated"])), 4)
+    for r, cal in zip(rows, calibrated_rows(rows, table).tolist(), strict=True):
         if r["type"] != "unknown":  # calibrated 1.0: answered even at min_confidence 1.0
             out.append(r)
         elif r["withheld"] and cal >= table["unknown_below"]:
@@ -184,12 +191,14 @@ def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict
 def run(
     *, split: str, presets: list[str] | None = None, per_family: int = 5,
     out: Path | None = None, calibrate_to: Path | None = None, say: Any = print,
-    port_base: int = PORT_BASE, withheld: bool = False,
+    port_base: int = PORT_BASE, withheld: bool = False, seeds: list[int] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """One split over HTTP; returns the summary (JSON / Markdown under ``out``)."""
     os.environ["LAQA_RATE_LIMIT_PER_MINUTE"] = "0"  # measure answers, not the limiter
     presets = list(presets or PRESETS)
-    seeds = SPLITS[split]
+    if seeds is not None and not set(seeds) <= set(SPLITS[split]):
+        raise ValueError(f"--seeds {seeds} are not all in split {split!r} {SPLITS[split]}")
+    seeds = list(seeds) if seeds is not None else SPLITS[split]
     rows: list[dict[str, Any]] = []
     scenarios = []
     slot = 0
@@ -238,6 +247,24 @@ def rescore(path: Path, table: dict[str, Any], out: Path | None = None) -> dict[
     return result
 
 
+def refit(path: Path, calibrate_to: Path, out: Path | None = None) -> dict[str, Any]:
+    """Refit the calibration from a ``--calibrate`` run's saved rows (no new ingestion): the
+    rows' raw scores and judgements, the withheld answers restored to ``unknown`` first."""
+    data = json.loads(path.read_text())
+    rows = [{**r, "type": "unknown"} if r.get("withheld") else r for r in data["rows"]]
+    table = calibrate(rows, calibrate_to)
+    rows = at_threshold(rows, table)
+    summary = summarise(rows)
+    md = markdown(summary, data["split"], data["seeds"], data["presets"]).replace(
+        "(extractive", f"(HTTP, object index; refitted threshold {table['unknown_below']}"
+    )
+    result = {**{k: data[k] for k in ("split", "seeds", "presets", "path", "scenarios")},
+              "load_avg": data.get("load_avg"), "calibration": table, "at_threshold": summary,
+              "markdown": md}  # fmt: skip
+    _write(out, data["split"], result, rows)
+    return result
+
+
 def _write(out: Path | None, split: str, result: dict[str, Any], rows: list[Any]) -> None:
     """``qa_http_<split>.json`` (the result and its rows) and ``.md`` under ``out``, if given."""
     if out is None:
@@ -263,17 +290,28 @@ def main() -> None:
         "and apply the shipped calibration table to the rows afterwards",
     )
     ap.add_argument("--port-base", type=int, default=PORT_BASE)
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="a subset of the split")
     ap.add_argument(
         "--rescore",
         type=Path,
         default=None,
         help="a --withheld run's JSON: score it with services/qa/calibration.json",
     )
+    ap.add_argument(
+        "--refit",
+        type=Path,
+        default=None,
+        help="a --calibrate run's JSON: refit services/qa/calibration.json from its rows",
+    )
     args = ap.parse_args()
     if args.calibrate and args.split != "calibration":
         ap.error("--calibrate fits on the calibration split only")
     from services.qa.confidence import CALIBRATION_FILE
 
+    if args.refit is not None:
+        result = refit(args.refit, CALIBRATION_FILE, args.out)
+        print(result["markdown"], "\nunknown_below:", result["calibration"]["unknown_below"])
+        return
     if args.rescore is not None:
         result = rescore(args.rescore, json.loads(CALIBRATION_FILE.read_text()), args.out)
         print(result["markdown"])
@@ -281,7 +319,7 @@ def main() -> None:
     result = run(
         split=args.split, presets=args.presets, per_family=args.per_family, out=args.out,
         calibrate_to=CALIBRATION_FILE if args.calibrate else None, port_base=args.port_base,
-        withheld=args.withheld,
+        withheld=args.withheld, seeds=args.seeds,
     )  # fmt: skip
     print(result["markdown"])
     if "calibration" in result:
