@@ -35,6 +35,7 @@ from services.gae.schemas import DEFAULT_QUESTIONS_PER_UAV, ExamCreate
 from services.gae.scoring import QuestionRecord, score_uav
 from services.jobs import service as jobs
 from services.jobs.service import utcnow
+from services.qa import confidence
 
 JOB_KIND = "gae_exam"
 CACHE_VERSION = 4  # 2: content-judged verdicts, things-first examiner; 3: verified M0 sightings;
@@ -231,6 +232,7 @@ def exam_cache_key(
             "qa_max_rounds": settings.qa_max_rounds,
             "milvus_prefix": settings.milvus_collection_prefix,
         },
+        "qa_calibration": confidence.table_digest(),
     }
     return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 

@@ -12,6 +12,7 @@ keeping the best guess.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from functools import lru_cache
@@ -97,6 +98,13 @@ def apply_table(table: dict[str, Any], raw: float, family: str | None = None) ->
 def calibrated(raw: float, family: str | None = None) -> float:
     """The calibration seeds' isotonic map of a raw score (identity until calibrated)."""
     return apply_table(_table(), raw, family)
+
+
+def table_digest() -> str:
+    """A short digest of the deployed calibration table: GAE's exam cache keys on it, since a
+    refit moves which answers come back ``unknown`` and so every QoM."""
+    material = json.dumps(_table(), sort_keys=True).encode()
+    return hashlib.sha256(material).hexdigest()[:16]
 
 
 def unknown_below() -> float:
