@@ -10,7 +10,7 @@ accuracy ceiling (every UAV uploaded), and per question which methods got it rig
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from benchmarks.e2e import Trial, evaluate_methods
@@ -123,7 +123,6 @@ def main(argv: Sequence[str] | None = None) -> None:
     """``python -m benchmarks.diagnose --seeds 0,1 [--preset town04] [--json F]
     [--pilot-sampling random --pilots-per-uav 10]`` (the pilots before issue #5)."""
     import argparse
-    import json
     import os
     from pathlib import Path
 
@@ -159,19 +158,32 @@ def main(argv: Sequence[str] | None = None) -> None:
                 pilots_per_uav=a.pilots_per_uav,
                 **kw,
             )
-            try:
-                d = diagnose(trial)
-            finally:
-                trial.close()
-            out.append(d)
-            print("\n".join(summary_lines(d)), flush=True)
-            if a.json:
-                a.json.write_text(json.dumps(out, indent=1, default=str))
+            report_trial(trial, diagnose, summary_lines, out, a.json)
     finally:
         env.stop()
+
+
+def report_trial(
+    trial: Trial,
+    account: Callable[[Trial], dict[str, Any]],
+    lines: Callable[[dict[str, Any]], list[str]],
+    out: list[dict[str, Any]],
+    json_path: Any,
+) -> None:
+    """Account for one trial, close it, print its lines, rewrite the JSON of ``out``."""
+    import json
+
+    try:
+        d = account(trial)
+    finally:
+        trial.close()
+    out.append(d)
+    print("\n".join(lines(d)), flush=True)
+    if json_path:
+        json_path.write_text(json.dumps(out, indent=1, default=str))
 
 
 if __name__ == "__main__":
     main()
 
-__all__ = ["diagnose", "summary_lines", "main"]
+__all__ = ["diagnose", "summary_lines", "report_trial", "main"]

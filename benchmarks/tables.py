@@ -61,7 +61,12 @@ k against H_k ≈ N g_k, so after power control the interference is ≈ (K − 1
 noise: it dominates only for SINR targets γ ≳ N/(K − 1) ≈ 28, i.e. 1.68-Gbit Town04 uploads
 in T ≲ 35–50 s. At 250–400 s (γ ≈ 0.3–0.6) both receivers carry all ten uploads."""
 MUS = tuple(np.round(np.linspace(0.0, 1.0, 21), 2))
-QUICK_SEEDS = 3
+QUICK_SEEDS = 3  # --quick: Town04 seeds (Table III, Fig. 8, Fig. 10)
+QUICK_TOWN05_SEEDS = 2  # --quick: Table V seeds (the first also gives Table VI's rows)
+QUICK_TABLE6_SEEDS = 1
+"""``--quick`` on a cold caption cache: a Town05 trial embeds ≈ 11k distinct captions (≈ 75 %
+of its CPU time, py-spy on seed 0) against ≈ 1.9k for Town04, so Town05 sets quick's cost.
+Full flights either way: shorter ones make every upload feasible."""
 TOWN04_PILOTS = 10  # §V-C: "L_k = 10 questions from 10 random images" per UAV
 FW_WORKLOADS = (1000, 1500, 2000)
 
@@ -133,10 +138,12 @@ class Config:
         )
         if quick:  # fewer seeds only: shorter flights would make every upload feasible
             c.seeds = QUICK_SEEDS
-            c.table6_seeds = 1 if table6_seeds is None else table6_seeds
+            c.town05_seeds = QUICK_TOWN05_SEEDS
+            c.table6_seeds = QUICK_TABLE6_SEEDS if table6_seeds is None else table6_seeds
         if seeds is not None:
             c.seeds = seeds
-        c.town05_seeds = town05_seeds
+        if town05_seeds is not None or not quick:
+            c.town05_seeds = town05_seeds
         if tables:
             c.tables = tuple(tables)
         return c
@@ -196,9 +203,7 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
     town04 = bool({"III", "8", "10"} & set(config.tables))
     town05 = bool({"V", "VI"} & set(config.tables))
     fw, jobs05, jobs06 = _town05_jobs(config)
-    prog = _Progress(
-        (config.seeds if town04 else 0) + ((len(jobs05) + len(jobs06)) if town05 else 0), say
-    )
+    prog = _Progress(plan(config)["trials"], say)
     say(
         f"bench: {prog.total} trials, seeds from {config.first_seed}, tables "
         f"{', '.join(config.tables)}, perception {config.perception}, commit {config.git_commit}"
@@ -223,6 +228,20 @@ def run(out_dir: Path, config: Config, *, say: Say = print) -> dict[str, Any]:
     c.timings["total"] = time.perf_counter() - t_all
     c.timings["load_avg_1min_end"] = os.getloadavg()[0]
     return write(out_dir, c, config)
+
+
+def plan(config: Config) -> dict[str, Any]:
+    """What a run will do: Town04 seeds, Table V seeds, Table VI's (seed, FW frames) trials."""
+    town04 = bool({"III", "8", "10"} & set(config.tables))
+    town05 = bool({"V", "VI"} & set(config.tables))
+    _, jobs05, jobs06 = _town05_jobs(config)
+    seeds04 = list(range(config.first_seed, config.first_seed + config.seeds)) if town04 else []
+    return {
+        "town04_seeds": seeds04,
+        "table5_seeds": [s for s, _ in jobs05] if town05 else [],
+        "table6_trials": jobs06 if town05 else [],
+        "trials": len(seeds04) + ((len(jobs05) + len(jobs06)) if town05 else 0),
+    }
 
 
 def _town05_jobs(config: Config) -> tuple[int, list[tuple[int, int]], list[tuple[int, int]]]:

@@ -140,11 +140,23 @@ class UavScore:
     accuracy: float  # M0's accuracy on this exam: 1 - QoM_k
 
 
-def score_uav(uav_id: str, records: Sequence[QuestionRecord]) -> UavScore:
+def score_uav(
+    uav_id: str, records: Sequence[QuestionRecord], budget: int | None = None
+) -> UavScore:
+    """Score_k and QoM_k = Score_k / L_k; L_k is the exam's ``budget`` for the UAV (less its
+    invalid runs) when given, else the questions written.
+
+    The examiner writes fewer questions than its budget only when the pilots state fewer
+    distinct things than asked: a candidate whose pilots show one new thing is not worth one
+    whose pilots show ten new things, yet 1 / 1 and 10 / 10 are both QoM 1. The questions it
+    could not write are things the pilots do not show, so they count as no gap.
+    """
     valid = [r for r in records if not r.invalid]
     failed = sum(1 for r in valid if not r.correct)
     n = len(valid)
-    qom = failed / n if n else 0.0
+    invalid = len(records) - n
+    denominator = max(n, budget - invalid) if budget is not None else n
+    qom = failed / denominator if denominator else 0.0
     return UavScore(
         uav_id=uav_id,
         score=failed,

@@ -329,9 +329,15 @@ def _default_answer_fn(
 
 
 def _uav_result(
-    u: str, recs: list[QuestionRecord], eta: float, pilots: list[CandidateFrame], n_frames: int
+    u: str,
+    records: dict[str, list[QuestionRecord]],
+    eta: dict[str, float],
+    pilots: dict[str, list[CandidateFrame]],
+    frames: dict[str, list[CandidateFrame]],
+    budget: dict[str, int],
 ) -> dict[str, Any]:
-    s = score_uav(u, recs)
+    """UAV ``u``'s exam result: Score_k and QoM_k over its budget L_k (``score_uav``)."""
+    s = score_uav(u, records[u], budget[u])
     return {
         "uav_id": u,
         "score": s.score,
@@ -339,10 +345,10 @@ def _uav_result(
         "questions": s.questions,
         "invalid": s.invalid,
         "unanswered": s.unanswered,
-        "eta": eta,
-        "pilot_bits": pilot_payload_bits(pilots),
-        "pilot_frames": len(pilots),
-        "candidate_frames": n_frames,
+        "eta": eta[u],
+        "pilot_bits": pilot_payload_bits(pilots[u]),
+        "pilot_frames": len(pilots[u]),
+        "candidate_frames": len(frames[u]),
     }
 
 
@@ -425,7 +431,7 @@ def run_exam(
 
     stored = _stored_records(session, exam.id)
     records = {u: [_as_record(stored[(u, q.position)]) for q in questions[u]] for u in questions}
-    uavs = [_uav_result(u, records[u], eta[u], pilots[u], len(frames[u])) for u in exam.uav_ids]
+    uavs = [_uav_result(u, records, eta, pilots, frames, budget) for u in exam.uav_ids]
     all_records = [r for u in exam.uav_ids for r in records[u]]
     overheads = account(
         rounds_per_question=[r.rounds for r in all_records],

@@ -164,6 +164,13 @@ def test_judge_and_scores() -> None:
     )
     assert (s.score, s.questions, s.invalid, s.unanswered) == (2, 3, 1, 1)
     assert s.qom == pytest.approx(2 / 3)
+    recs = [rec(False), rec(True), rec(False, invalid=True)]  # 3 written of a budget of 10
+    s = score_uav("u1", recs, budget=10)
+    assert (s.score, s.questions) == (1, 2) and s.qom == pytest.approx(1 / 9)
+    one = score_uav("u1", [rec(False)], budget=10)
+    ten = score_uav("u1", [rec(False) for _ in range(10)], budget=10)
+    assert (one.qom, ten.qom) == (pytest.approx(0.1), 1.0)  # one new thing is not ten
+    assert score_uav("u1", [], budget=10).qom == 0.0
 
 
 def test_overhead_model() -> None:
