@@ -146,6 +146,15 @@ class Settings(BaseSettings):
     ingest_pipeline_depth: int = Field(
         default=2, ge=1, le=16, description="Pipeline chunks of one upload held at once."
     )
+    ingest_seal_rows: int = Field(
+        default=16384,
+        ge=0,
+        description="Unsealed Milvus rows a collection may hold before an upload seals it "
+        "(0: seal after every upload); uploads leave fewer for the idle seal.",
+    )
+    ingest_seal_idle_s: float = Field(
+        default=2.0, gt=0, description="Seal what uploads left unsealed after this long idle."
+    )
     ingest_max_inflight_frames: int = Field(
         default=4000,
         ge=1,

@@ -3,9 +3,13 @@
 One upload's frames are embedded and written in chunks: while Milvus takes chunk *i* (gRPC,
 another process) this thread embeds chunk *i + 1*; at most ``depth`` chunks are in flight, so
 the memory one upload holds for vectors is bounded by ``chunk × depth`` whatever the batch
-size. Each collection is sealed once at the end (a flush per chunk cost ≈ 0.5 s under load).
-The SQL rows were committed ``pending`` before any of this, so a process that dies here leaves
-them for ``retry_pending``; a chunk that fails marks only its own frames ``failed``.
+size. Sealing (a Milvus flush: the memtable written out as a segment) is left to a
+:class:`Sealer`: an upload seals a collection only once ``seal_rows`` rows are unsealed, and
+an idle timer seals the rest. A flush per upload of 1000 frames was a third of Milvus Lite's
+CPU, and each made a small segment for its compaction to merge again; unsealed rows are as
+durable (Milvus Lite's WAL) and as visible (strong consistency) as sealed ones. The SQL rows
+were committed ``pending`` before any of this, so a process that dies here leaves them for
+``retry_pending``; a chunk that fails marks only its own frames ``failed``.
 
 :class:`FrameBudget` caps the frames a process writes at once: a fast uploader waits, then is
 told 503 + ``Retry-After`` instead of piling request bodies up in memory.
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import weakref
 from collections import deque
 from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -44,6 +49,7 @@ def write_vectors(
     chunk: int = 256,
     depth: int = 2,
     new_ids: Collection[int] = frozenset(),
+    sealer: Sealer | None = None,
 ) -> dict[int, str]:
     """Embed and upsert ``frames`` (SQL ``Frame`` rows with captions) in overlapped chunks.
 
@@ -51,9 +57,10 @@ def write_vectors(
     records of ``new_ids`` (frames whose SQL row this request made, so no vector of theirs
     can exist) are inserted, not upserted: no delete and no lookup per row. Returns
     ``{frame id: error}`` for the frames whose vectors did not land (empty: all written).
+    ``sealer`` decides when the written collections are sealed (None: at the end of this call).
     """
     errors: dict[int, str] = {}
-    written: set[str] = set()
+    written: dict[str, int] = {}
     inflight: deque[tuple[Sequence[Any], Future[None]]] = deque()
 
     def settle(keep: int) -> None:
@@ -74,16 +81,100 @@ def write_vectors(
                 errors.update({f.id: error_text(exc) for f in part})
                 continue
             settle(max(0, depth - 1))  # backpressure: never more than `depth` chunks held
-            written |= {t for t, recs in by_target.items() if recs}
+            for t, recs in by_target.items():
+                if recs:
+                    written[t] = written.get(t, 0) + len(recs)
             inflight.append((part, pool.submit(_upsert_all, store, by_target, new_ids)))
         settle(0)
     try:
-        for target in sorted(written):
-            store.flush(target)
+        if sealer is None:
+            for target in sorted(written):
+                store.flush(target)
+        else:
+            sealer.wrote(written)
     except Exception as exc:  # noqa: BLE001 - unsealed rows: write them again on retry
         log.warning("sealing %s failed: %s", sorted(written), exc)
         errors.update({f.id: error_text(exc) for f in frames if f.id not in errors})
     return errors
+
+
+class Sealer:
+    """When one store's collections are sealed: at ``seal_rows`` unsealed rows, or idle.
+
+    :meth:`wrote` counts an upload's rows per collection and flushes, in the caller's thread,
+    every collection that reached ``seal_rows`` (0: every collection written, each upload, as
+    before); a flush that fails raises, so the upload reports its frames failed as it always
+    did. The rest are sealed by a timer ``idle_s`` after the last upload, so a stream that
+    stops leaves no unsealed rows for its searches to scan apart from the sealed segments.
+    Thread-safe: uploads of one process share their store's sealer (:func:`sealer_for`).
+    """
+
+    def __init__(self, store: Any, *, seal_rows: int, idle_s: float) -> None:
+        self.store = weakref.proxy(store)  # the registry's value must not keep its key alive
+        self.seal_rows = seal_rows
+        self.idle_s = idle_s
+        self.unsealed: dict[str, int] = {}
+        self.flushes = 0
+        self._lock = threading.Lock()
+        self._timer: threading.Timer | None = None
+
+    def wrote(self, rows: dict[str, int]) -> None:
+        with self._lock:
+            for target, n in rows.items():
+                self.unsealed[target] = self.unsealed.get(target, 0) + n
+            due = sorted(t for t, n in self.unsealed.items() if n >= max(1, self.seal_rows))
+        try:
+            for target in due:
+                self._seal(target)
+        finally:
+            with self._lock:
+                self._arm()
+
+    def seal_all(self) -> None:
+        """Seal every collection with unsealed rows now (the idle timer; shutdown)."""
+        with self._lock:
+            targets = sorted(self.unsealed)
+        for target in targets:
+            try:
+                self._seal(target)
+            except Exception as exc:  # noqa: BLE001 - the rows are in the WAL; next upload seals
+                log.warning("idle seal of %s failed: %s", target, exc)
+
+    def _seal(self, target: str) -> None:
+        with self._lock:
+            pending = self.unsealed.pop(target, 0)
+        try:
+            self.store.flush(target)
+        except BaseException:
+            with self._lock:  # still unsealed: counted again
+                self.unsealed[target] = self.unsealed.get(target, 0) + pending
+            raise
+        with self._lock:
+            self.flushes += 1
+
+    def _arm(self) -> None:
+        """(Re)start the idle timer; called with the lock held."""
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer = None
+        if self.unsealed:
+            self._timer = threading.Timer(self.idle_s, self.seal_all)
+            self._timer.daemon = True
+            self._timer.start()
+
+
+_sealers: weakref.WeakKeyDictionary[Any, Sealer] = weakref.WeakKeyDictionary()
+_sealers_lock = threading.Lock()
+
+
+def sealer_for(store: Any, *, seal_rows: int, idle_s: float) -> Sealer:
+    """The process's sealer of ``store`` (one per store object, made on first use)."""
+    with _sealers_lock:
+        s = _sealers.get(store)
+        if s is None:
+            s = _sealers[store] = Sealer(store, seal_rows=seal_rows, idle_s=idle_s)
+        s.seal_rows, s.idle_s = seal_rows, idle_s
+        return s
 
 
 def _upsert_all(store: Any, by_target: Records, new_ids: Collection[int]) -> None:

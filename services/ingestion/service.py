@@ -36,7 +36,7 @@ from services.errors import Conflict, InvalidInput, NotFound, PayloadTooLarge
 from services.ingestion.captions import caption_missing
 from services.ingestion.images import check_image
 from services.ingestion.keyframes import fold_observations, keyframe_policy
-from services.ingestion.pipeline import budget_for, write_vectors
+from services.ingestion.pipeline import budget_for, sealer_for, write_vectors
 from services.ingestion.schemas import FrameMeta, UavCreate
 from services.memory.schemas import MAX_CAPTION_BYTES, MemoryFilter, MemoryHit, MemoryRecord
 from services.objects.index import on_frames_stored
@@ -463,6 +463,7 @@ def _complete(
             chunk=s.ingest_chunk_frames,
             depth=s.ingest_pipeline_depth,
             new_ids=new_ids,
+            sealer=sealer_for(ctx.store, seal_rows=s.ingest_seal_rows, idle_s=s.ingest_seal_idle_s),
         )
     outcome = [
         {

@@ -194,6 +194,9 @@ GENERAL_ENTITIES: tuple[Entity, ...] = (
 )
 
 
+MENTION_CACHE_SIZE = 65536  # texts whose mentions a lexicon keeps (Mention is immutable)
+
+
 @dataclass
 class Lexicon:
     """Entities indexed by their token sequences, matched longest first."""
@@ -203,10 +206,14 @@ class Lexicon:
     _phrases: dict[tuple[str, ...], Entity] = field(default_factory=dict)
     _max_len: int = 1
     _vocab: tuple[str, ...] | None = None
+    # text -> its mentions: captions recur (a slow or hovering UAV, a memory of 10⁵ frames
+    # with 10³ distinct captions), and a question reads hundreds of them
+    _seen: dict[str, tuple[Mention, ...]] = field(default_factory=dict, repr=False, compare=False)
 
     def add(self, entity: Entity) -> None:
         """Add or extend an entity; a later entry with the same label adds synonyms."""
         self._vocab = None
+        self._seen.clear()
         old = self.by_label.get(entity.label)
         if old is not None:
             merged = tuple(dict.fromkeys((*old.synonyms, *entity.synonyms)))
@@ -227,6 +234,14 @@ class Lexicon:
 
     def mentions(self, text: str) -> list[Mention]:
         """Every entity mentioned in ``text``, longest phrase first, with colour and negation."""
+        found = self._seen.get(text)
+        if found is None:
+            if len(self._seen) >= MENTION_CACHE_SIZE:
+                self._seen.clear()
+            found = self._seen[text] = tuple(self._scan(text))
+        return list(found)
+
+    def _scan(self, text: str) -> list[Mention]:
         raw = tokens(text)
         toks = [singular(t) for t in raw]
         out: list[Mention] = []

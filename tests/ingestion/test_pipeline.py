@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 import pytest
@@ -14,7 +15,7 @@ from services.db.migrate import upgrade
 from services.db.models import Frame
 from services.db.session import make_engine, session_scope
 from services.ingestion import service
-from services.ingestion.pipeline import FrameBudget, IngestionBusy
+from services.ingestion.pipeline import FrameBudget, IngestionBusy, sealer_for
 from services.ingestion.schemas import FrameMeta, UavCreate
 from services.memory.client import connect
 from services.memory.store import MemoryStore
@@ -60,24 +61,32 @@ def _items(n: int) -> list[service.FrameInput]:
     ]
 
 
-def test_a_failed_chunk_fails_only_its_frames(settings: Settings, embedder: Any) -> None:
-    s = settings.model_copy(
-        update={
-            "ingest_chunk_frames": 4,
-            "ingest_pipeline_depth": 2,
-            "object_index_on_ingest": False,
-        }
-    )
+def _upload_context(s: Settings, embedder: Any, *, fail_call: int) -> tuple[Any, ...]:
+    """(the real store, the faulty store over it, an ingest context on it, the engine), with
+    UAV ``u1`` registered."""
     upgrade(s.database_url)
     real = MemoryStore(connect(s), dim=embedder.dim, prefix=s.milvus_collection_prefix)
     real.ensure_collections()
-    store = FaultyStore(real, fail_call=2)
+    store = FaultyStore(real, fail_call=fail_call)
     ctx = service.IngestContext(
         store=store, embedder=embedder, blobs=FileBlobStore(s.blob_root), settings=s
     )
     engine = make_engine(s.database_url)
     with session_scope(engine) as session:
         service.upsert_uav(session, data=UavCreate(id="u1"))
+    return real, store, ctx, engine
+
+
+def test_a_failed_chunk_fails_only_its_frames(settings: Settings, embedder: Any) -> None:
+    s = settings.model_copy(
+        update={
+            "ingest_chunk_frames": 4,
+            "ingest_pipeline_depth": 2,
+            "object_index_on_ingest": False,
+            "ingest_seal_rows": 0,  # seal after every upload
+        }
+    )
+    real, store, ctx, engine = _upload_context(s, embedder, fail_call=2)
     with session_scope(engine) as session:
         out = service.ingest_frames(session, ctx, uav_id="u1", items=_items(10))
         statuses = [o.frame.status for o in out]
@@ -91,6 +100,49 @@ def test_a_failed_chunk_fails_only_its_frames(settings: Settings, embedder: Any)
     assert real.count("global") == 10
     with session_scope(engine) as session:
         assert {f.status for f in session.query(Frame)} == {"stored"}
+
+
+def test_uploads_seal_at_the_row_limit_and_when_idle(settings: Settings, embedder: Any) -> None:
+    """Small uploads leave their rows unsealed (yet stored and found) until ``seal_rows`` of
+    them are due or the stream goes idle; nothing is lost either way."""
+    s = settings.model_copy(
+        update={
+            "ingest_chunk_frames": 4,
+            "object_index_on_ingest": False,
+            "ingest_seal_rows": 12,
+            "ingest_seal_idle_s": 3600.0,  # the idle seal is started by hand below
+        }
+    )
+    real, store, ctx, engine = _upload_context(s, embedder, fail_call=0)
+    sealer = sealer_for(store, seal_rows=12, idle_s=3600.0)
+    with session_scope(engine) as session:
+        out = service.ingest_frames(session, ctx, uav_id="u1", items=_items(10))
+    assert store.flushes == 0 and real.count("global") == 10  # unsealed, stored, visible
+    assert [o.frame.status for o in out] == ["stored"] * 10
+    items = [
+        service.FrameInput(meta=i.meta.model_copy(update={"index": i.meta.index + 10}),
+                           field=i.field)
+        for i in _items(4)
+    ]  # fmt: skip
+    with session_scope(engine) as session:
+        service.ingest_frames(session, ctx, uav_id="u1", items=items)
+    assert store.flushes == 1 and sealer.unsealed == {}  # 14 rows >= 12: sealed in the upload
+    items = [
+        service.FrameInput(meta=i.meta.model_copy(update={"index": i.meta.index + 20}),
+                           field=i.field)
+        for i in _items(3)
+    ]  # fmt: skip
+    with session_scope(engine) as session:
+        service.ingest_frames(session, ctx, uav_id="u1", items=items)
+    assert store.flushes == 1 and sealer.unsealed == {"global": 3}
+    sealer.idle_s = 0.2
+    with sealer._lock:
+        sealer._arm()  # as the upload armed it, with a short wait
+    deadline = time.monotonic() + 120
+    while store.flushes < 2 and time.monotonic() < deadline:  # the idle seal, and only it
+        time.sleep(0.05)
+    assert store.flushes == 2 and sealer.unsealed == {}
+    assert real.count("global") == 17
 
 
 def test_frame_budget_waits_then_refuses() -> None:

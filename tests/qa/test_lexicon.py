@@ -65,3 +65,21 @@ def test_singular():
     assert [singular(w) for w in ("buses", "people", "trucks", "batteries", "bus")] == [
         "bus", "person", "truck", "battery", "bus",
     ]  # fmt: skip
+
+
+def test_mentions_are_remembered_per_text_and_forgotten_on_add():
+    """The per-text memory of ``Lexicon.mentions`` returns what a fresh scan finds, a list the
+    caller may change, and is cleared when an entity is added (a new phrase can match)."""
+    from services.qa.lexicon import Entity, Lexicon
+
+    lex = Lexicon()
+    for ent in default_lexicon().entities:
+        lex.add(ent)
+    texts = ["A blue sedan parked, no pedestrians", "Two fire engines at a junction", "a zorb"]
+    first = [lex.mentions(t) for t in texts]
+    assert first == [lex._scan(t) for t in texts]
+    first[0].clear()  # the caller's copy
+    assert lex.mentions(texts[0]) == lex._scan(texts[0]) != []
+    assert lex.mentions("a zorb") == []
+    lex.add(Entity("zorb", "object"))
+    assert [m.entity.label for m in lex.mentions("a zorb")] == ["zorb"]
