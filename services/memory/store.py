@@ -413,9 +413,9 @@ class MemoryStore:
     ) -> list[list[MemoryHit]]:
         """:meth:`search_text` for several query vectors in one Milvus call, one list each.
 
-        A Milvus Lite search pays a per-row pass over the whole collection on every call
-        (measured: most of a top-5 over 100k rows), whatever the number of query vectors, so
-        an agent that knows its rephrasings up front asks them together.
+        One round trip instead of one per vector. The server's work is not shared: Milvus
+        Lite's brute force reads every row for each query vector (measured over 10⁵ rows:
+        about 49 server CPU-ms per vector, the same batched or not).
         """
         k = _check_k(k, "k")
         vecs = [
