@@ -8,7 +8,7 @@ time and the median CPU time (user + sys of the child), and both as ratios to th
 measured in the same rounds. The request is one paper Town04 instance (K = 10, seed ``--seed``).
 Every response must parse and be feasible.
 
-Run: ``python benchmarks/allocation_cli.py [--rounds 10] [--solvers auto l2m_set]``.
+Run: ``python -m benchmarks.allocation_cli [--rounds 10] [--solvers auto l2m_set]``.
 """
 
 from __future__ import annotations

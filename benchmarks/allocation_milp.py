@@ -7,7 +7,7 @@ interference any feasible u can put on k (so the row is void when k is not selec
 (scipy.optimize.milp) solves it; its primal set is re-checked with the exact test, and its dual
 bound (up to HiGHS's tolerances) says how far auto's own bound and objective are from the optimum.
 
-Run: ``python benchmarks/allocation_milp.py [--ks 30,100] [--seed 4242] [--time-limit 60]``.
+Run: ``python -m benchmarks.allocation_milp [--ks 30,100] [--seed 4242] [--time-limit 60]``.
 Writes benchmarks/results/allocation_milp.md.
 """
 

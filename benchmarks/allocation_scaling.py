@@ -3,7 +3,7 @@
 
 Instance families: `services.allocation.families` (3 geometries × 2 budgets × 2 weight laws).
 
-Run: ``python benchmarks/allocation_scaling.py [--ks 10,30,100,300,1000] [--instances 3]
+Run: ``python -m benchmarks.allocation_scaling [--ks 10,30,100,300,1000] [--instances 3]
 [--with-1e4]``. Writes benchmarks/results/allocation_scaling.md and allocation_scaling.png.
 """
 

@@ -9,7 +9,7 @@ Prints Markdown tables and writes them to benchmarks/results/allocation_solvers.
 2. Median solve times: PSO at K = 10 / 100 / 200 (targets ≤ 10 / 200 / 500 ms) and the
    water-filling law at K = 10⁵ (target ≤ 50 ms).
 
-Run: ``python benchmarks/allocation_solvers.py [--instances 20] [--receiver mrc|irc]``.
+Run: ``python -m benchmarks.allocation_solvers [--instances 20] [--receiver mrc|irc]``.
 """
 
 from __future__ import annotations

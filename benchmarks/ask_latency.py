@@ -14,7 +14,7 @@ own process on loopback, then measures:
   ``milvus-lite server`` with a COSINE index) over an identical memory, so the speed-up of
   ``services.memory.lite_search`` + the IP index is a ratio measured in the same run.
 
-    python benchmarks/ask_latency.py [--frames 100000] [--requests 300] [--concurrency 4]
+    python -m benchmarks.ask_latency [--frames 100000] [--requests 300] [--concurrency 4]
 
 Prints a table and JSON; writes ``ask_latency.json`` and ``ask_latency.png`` under ``--out``.
 """

@@ -15,8 +15,8 @@ peak RSS of each process, ``SQL rows = Milvus vectors = frames sent``, and the r
 ``city_scale_<frames>.json`` under ``--out``. Progress goes to stderr: a bar on a terminal, a
 line every ``--progress-s`` seconds otherwise (CI logs).
 
-    python benchmarks/city_scale.py --frames 100000            # the reference run
-    python benchmarks/city_scale.py --frames 2000 --questions 10 --uavs 2   # smoke (tests/)
+    python -m benchmarks.city_scale --frames 100000            # the reference run
+    python -m benchmarks.city_scale --frames 2000 --questions 10 --uavs 2   # smoke (tests/)
 """
 
 from __future__ import annotations

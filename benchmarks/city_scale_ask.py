@@ -18,8 +18,8 @@ raw top-5 search (the floor ``/ask`` is a ratio to).
 - Prints p50 / p99 wall and CPU ms of the agent and of embed + search, and their ratio.
 - ``--profile PATH`` writes a cProfile of the agent's calls and prints the top functions.
 
-    python benchmarks/city_scale_ask.py --frames 100000 --data /tmp/city-mem --answers a.json
-    python benchmarks/city_scale_ask.py --frames 100000 --data /tmp/city-mem --check a.json
+    python -m benchmarks.city_scale_ask --frames 100000 --data /tmp/city-mem --answers a.json
+    python -m benchmarks.city_scale_ask --frames 100000 --data /tmp/city-mem --check a.json
 """
 
 from __future__ import annotations

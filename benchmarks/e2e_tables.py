@@ -1,6 +1,6 @@
 """End-to-end tables of the paper (III, V, VI) and Fig. 8 / Fig. 10, in process.
 
-    python benchmarks/e2e_tables.py [--seeds N] [--quick] [--tables III V VI 8 10]
+    python -m benchmarks.e2e_tables [--seeds N] [--quick] [--tables III V VI 8 10]
 
 Same as ``laqa bench``; writes benchmarks/results/e2e_tables.md, e2e_results.json and PNGs.
 Without Table III (e.g. ``--tables V VI 8 10``) the Town04 trials run Fig. 8 / Fig. 10 only
@@ -96,7 +96,7 @@ def main() -> None:
         perception=a.perception,
         confirm=a.confirm,
     )
-    config.command = "python benchmarks/e2e_tables.py " + " ".join(sys.argv[1:])
+    config.command = "python -m benchmarks.e2e_tables " + " ".join(sys.argv[1:])
     from benchmarks.tables import SeedBlockRefused
 
     try:

@@ -18,8 +18,8 @@ to ``--steps`` calls chained by the OpenAPI links (``api/links.py``: a created U
 an exam's job polled), batch after batch of ``--examples`` sequences, each call validated the
 same way (``benchmarks/stateful_fuzz.py``, which the suite runs bounded).
 
-    python benchmarks/fuzz_api.py --duration 300 [--databases sqlite,postgres] [--json]
-    python benchmarks/fuzz_api.py --stateful --duration 300 --steps 10
+    python -m benchmarks.fuzz_api --duration 300 [--databases sqlite,postgres] [--json]
+    python -m benchmarks.fuzz_api --stateful --duration 300 --steps 10
 
 Exits 1 on any 5xx or schema violation; appends to ``benchmarks/results/fuzz_api.md``.
 """

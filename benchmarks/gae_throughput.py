@@ -5,7 +5,7 @@ deployed QA agent over Milvus, scoring, records written to SQL), timed by wall c
 N_inf ∈ {1, 2, 4} concurrent answering slots (``settings.llm_concurrency``). Target: ≤ 10 s on
 2 cores. Also printed: N_ret, time per retrieval round, and the eq. (gae-computation) model.
 
-    python benchmarks/gae_throughput.py [--frames 1050] [--repeats 1]
+    python -m benchmarks.gae_throughput [--frames 1050] [--repeats 1]
 """
 
 from __future__ import annotations

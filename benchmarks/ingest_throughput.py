@@ -6,7 +6,7 @@ measures ``Embedder.encode`` on the same captions in this process, batch by batc
 with the HTTP posts (so a shared machine's load changes hit both measurements alike).
 Target: HTTP frames/s >= 0.7 x raw embedding frames/s.
 
-    python benchmarks/ingest_throughput.py --frames 2000 --batch 250 [--plot out.png]
+    python -m benchmarks.ingest_throughput --frames 2000 --batch 250 [--plot out.png]
 """
 
 from __future__ import annotations

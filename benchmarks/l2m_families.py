@@ -18,7 +18,7 @@ committed before it was run, confirmatory for ``ensemble``. Ratios are objective
 is a 95 % normal interval over instances. The solve-time line times every decoder and the
 paper's ``l2m`` in the same process, one after the other, so their ratio holds under load.
 
-Run: ``python benchmarks/l2m_families.py [--ks 10 14] [--n 20] [--seed 8100]``.
+Run: ``python -m benchmarks.l2m_families [--ks 10 14] [--n 20] [--seed 8100]``.
 """
 
 from __future__ import annotations

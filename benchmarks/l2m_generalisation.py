@@ -8,8 +8,8 @@ instance) and saves them with a JSON copy and a PNG under benchmarks/results/.
 The paper reports 100 / 99.8 / 98.9 / 97.5 % of the optimum at K = 5 / 10 / 15 / 20. PSO (the
 teacher) and a greedy-by-weight fill are measured on the same instances for context.
 
-    python benchmarks/l2m_generalisation.py                 # full run (3 seeds × 4000 instances)
-    python benchmarks/l2m_generalisation.py --train-instances 500 --test-instances 10  # quick
+    python -m benchmarks.l2m_generalisation                 # full run (3 seeds × 4000 instances)
+    python -m benchmarks.l2m_generalisation --train-instances 500 --test-instances 10  # quick
 """
 
 from __future__ import annotations

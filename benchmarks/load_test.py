@@ -19,7 +19,7 @@ then verifies that no acknowledged frame is lost: each one is listed in SQL as `
 stack also by reading SQL and Milvus directly (``services.ingestion.consistency``).
 Exits 1 on any error or loss. Results are appended to ``benchmarks/results/load_test.md``.
 
-    python benchmarks/load_test.py --duration 30 --concurrency 2 [--json] [--url URL]
+    python -m benchmarks.load_test --duration 30 --concurrency 2 [--json] [--url URL]
 """
 
 from __future__ import annotations

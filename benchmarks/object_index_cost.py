@@ -8,7 +8,7 @@ the same batches, interleaved, so the machine's load hits them alike; the ratio
 ``index / ingestion`` is the measure (target ≤ 0.10). ``--profile FILE`` writes a cProfile of
 the index calls only.
 
-    nice -n 10 python benchmarks/object_index_cost.py [--preset town04] [--seed 21]
+    nice -n 10 python -m benchmarks.object_index_cost [--preset town04] [--seed 21]
         [--frames-per-uav 300] [--batch 100] [--passes 2] [--profile idx.prof]
 """
 

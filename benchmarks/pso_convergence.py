@@ -7,7 +7,7 @@ N ∈ {128, 256, 512}. β sweep: final mean zero-one residual and fraction of th
 after rounding, for β ∈ {0.01, 0.05, 0.1, 0.5, 1, 2, 5}.
 
 Writes benchmarks/results/pso_convergence.png, pso_beta.png and pso_convergence.md.
-Run: ``python benchmarks/pso_convergence.py [--runs 10] [--iterations 12]``.
+Run: ``python -m benchmarks.pso_convergence [--runs 10] [--iterations 12]``.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ targets: interference-limited, where the published PSO's worst case was 0.90) an
 seed. Quality is the objective over the exact optimum (K ≤ 16); time is the median wall time
 of one solve at K = 1000. Rules fixed before the run: every family, every seed, no retries.
 
-Run: ``python benchmarks/pso_untuned.py [--k 14] [--seeds 3] [--big 1000]``.
+Run: ``python -m benchmarks.pso_untuned [--k 14] [--seeds 3] [--big 1000]``.
 """
 
 from __future__ import annotations

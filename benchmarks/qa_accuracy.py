@@ -17,7 +17,7 @@ objects that no stored frame shows are dropped, and the expected observers and s
 are recomputed from the stored frames, so every question stays answerable. ``when`` questions
 come with the presets whose question sets have them (town05, campus; town04 and gae5 have none).
 
-    python benchmarks/qa_accuracy.py --seeds 0 1 2 [--preset town05] [--frames-per-uav 300]
+    python -m benchmarks.qa_accuracy --seeds 0 1 2 [--preset town05] [--frames-per-uav 300]
         [--frame-stride 35] [--out DIR]
 
 Prints a table and JSON; writes ``qa_accuracy.json`` and ``qa_accuracy.png`` under ``--out``.

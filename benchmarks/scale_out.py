@@ -19,7 +19,7 @@ Then it counts, in SQL and in Milvus, against what was sent: every acknowledged 
 ``exams`` and finished, on one or more workers; the round once, ``closed``, each of its states
 entered once. Prints one JSON report (``--json``) or a short table; exits 1 when a check fails.
 
-    python benchmarks/scale_out.py --pg postgresql+psycopg://postgres@127.0.0.1:5432/test \\
+    python -m benchmarks.scale_out --pg postgresql+psycopg://postgres@127.0.0.1:5432/test \\
         --redis redis://127.0.0.1:6379/7 --uavs 4 --frames 40 --exams 6
 """
 

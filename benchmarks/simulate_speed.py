@@ -5,7 +5,7 @@ and the 30-question set, written to a temporary directory (no images). Targets: 
 time and < 2 GB peak RSS. The generation runs in a child process so its peak RSS is its own,
 not this script's; ``--repeat`` reports the best and the median of several runs.
 
-    python benchmarks/simulate_speed.py [--scenario town04] [--uavs 10] [--repeat 3]
+    python -m benchmarks.simulate_speed [--scenario town04] [--uavs 10] [--repeat 3]
 """
 
 from __future__ import annotations
