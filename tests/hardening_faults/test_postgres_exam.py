@@ -68,9 +68,22 @@ def test_postgres_restart_mid_exam_finishes_it_once(
         with session_scope(w.engine) as sess:
             return jobs.get_job(sess, job_id)
 
+    def records() -> int:
+        with session_scope(w.engine) as sess:
+            return sess.execute(
+                select(func.count()).select_from(ExamRecord).where(ExamRecord.exam_id == exam_id)
+            ).scalar_one()
+
     try:
-        wait_until(lambda: job().progress_done >= 3, timeout_s=240, what="the exam to start")
-        private_pg.stop("immediate")
+        wait_until(lambda: records() >= 3, timeout_s=240, what="the exam to start")
+        # Frozen (SIGSTOP) while the server goes down, so the outage lands mid-exam however
+        # fast this machine answers. Records are counted, not the job's progress, which is
+        # written at most every 0.25 s and could show 3 after the last question.
+        os.killpg(worker.pid, signal.SIGSTOP)
+        try:
+            private_pg.stop("immediate")
+        finally:
+            os.killpg(worker.pid, signal.SIGCONT)
         try:
             time.sleep(DOWN_S)  # the outage itself: what the worker must ride out
         finally:
@@ -87,9 +100,5 @@ def test_postgres_restart_mid_exam_finishes_it_once(
     j = job()
     assert j.state == "succeeded", (j.state, j.error, worker_log[-3000:])
     assert j.attempts == 1 and j.progress_done == QUESTIONS, (j.attempts, j.progress_done)
-    with session_scope(w.engine) as sess:
-        n = sess.execute(
-            select(func.count()).select_from(ExamRecord).where(ExamRecord.exam_id == exam_id)
-        ).scalar_one()
-    assert n == QUESTIONS, worker_log[-3000:]
+    assert records() == QUESTIONS, worker_log[-3000:]
     assert "database unavailable, exam job" in worker_log  # it waited, rather than failing

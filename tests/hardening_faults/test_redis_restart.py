@@ -44,7 +44,7 @@ from workers.celery_app import send_exam_job
 
 pytestmark = pytest.mark.fault
 
-QUESTIONS_A = 40  # long enough that the kill lands mid-exam on a quiet machine (10 finished first)
+QUESTIONS_A = 40  # the worker is frozen mid-exam for the kill (below)
 QUESTIONS_B = 3
 
 
@@ -151,12 +151,22 @@ def test_redis_restart_mid_exam_finishes_every_exam_once(
         return job(job_a).state == "succeeded" and job(job_b).state == "succeeded"
 
     try:
-        wait_until(lambda: job(job_a).progress_done >= 2, timeout_s=180, what="exam A to start")
-        private_redis.kill()  # the running message (unacked) and B's queued one are gone
-        a = job(job_a)
-        assert a.state == "running" and a.progress_done < QUESTIONS_A, (a.state, a.progress_done)
-        assert job(job_b).state == "queued"
-        time.sleep(1.0)  # down for a moment: the worker's connection sees the loss
+        wait_until(lambda: _records(w.engine, exam_a) >= 2, timeout_s=180, what="exam A to start")
+        # Frozen mid-exam (SIGSTOP), so however fast this machine answers, the kill lands while
+        # A runs. Records are counted, not the job's progress, which is written at most every
+        # 0.25 s: on a quiet machine all 40 questions were done before it showed the second.
+        os.killpg(worker.pid, signal.SIGSTOP)
+        try:
+            private_redis.kill()  # the running message (unacked) and B's queued one are gone
+            a = job(job_a)
+            assert a.state == "running" and a.progress_done < QUESTIONS_A, (
+                a.state,
+                a.progress_done,
+            )
+            assert job(job_b).state == "queued"
+        finally:
+            os.killpg(worker.pid, signal.SIGCONT)
+        time.sleep(1.0)  # down for a moment: the running worker's connection sees the loss
         private_redis.start()
 
         wait_until(both_done, timeout_s=240, what="both exams to finish after the restart")
