@@ -46,7 +46,7 @@ class FaultyStore:
         return getattr(self.inner, name)
 
 
-def _items(n: int) -> list[service.FrameInput]:
+def _items(n: int, start: int = 0) -> list[service.FrameInput]:
     return [
         service.FrameInput(
             meta=FrameMeta(
@@ -57,7 +57,7 @@ def _items(n: int) -> list[service.FrameInput]:
             ),
             field=f"frames[{i}]",
         )
-        for i in range(n)
+        for i in range(start, start + n)
     ]
 
 
@@ -119,21 +119,11 @@ def test_uploads_seal_at_the_row_limit_and_when_idle(settings: Settings, embedde
         out = service.ingest_frames(session, ctx, uav_id="u1", items=_items(10))
     assert store.flushes == 0 and real.count("global") == 10  # unsealed, stored, visible
     assert [o.frame.status for o in out] == ["stored"] * 10
-    items = [
-        service.FrameInput(meta=i.meta.model_copy(update={"index": i.meta.index + 10}),
-                           field=i.field)
-        for i in _items(4)
-    ]  # fmt: skip
     with session_scope(engine) as session:
-        service.ingest_frames(session, ctx, uav_id="u1", items=items)
+        service.ingest_frames(session, ctx, uav_id="u1", items=_items(4, start=10))
     assert store.flushes == 1 and sealer.unsealed == {}  # 14 rows >= 12: sealed in the upload
-    items = [
-        service.FrameInput(meta=i.meta.model_copy(update={"index": i.meta.index + 20}),
-                           field=i.field)
-        for i in _items(3)
-    ]  # fmt: skip
     with session_scope(engine) as session:
-        service.ingest_frames(session, ctx, uav_id="u1", items=items)
+        service.ingest_frames(session, ctx, uav_id="u1", items=_items(3, start=20))
     assert store.flushes == 1 and sealer.unsealed == {"global": 3}
     sealer.idle_s = 0.2
     with sealer._lock:
