@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.load_test import allocation_request
 from services.allocation.town04 import town04_instance
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -33,25 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def request(k: int, seed: int) -> dict:
     """The request JSON of one paper Town04 instance."""
-    inst = town04_instance(k, np.random.default_rng(seed))
-    return {
-        "uavs": [
-            {
-                "id": inst.ids[i],
-                "qom": float(inst.qom[i]),
-                "eta": float(inst.eta[i]),
-                "payload_bits": float(inst.payload_bits[i]),
-                "pilot_bits": float(inst.pilot_bits[i]),
-            }
-            for i in range(inst.k)
-        ],
-        "channel": {"gains": inst.gains.tolist()},
-        "bandwidth_hz": inst.bandwidth_hz,
-        "noise_power_w": inst.noise_power_w,
-        "deadline_s": inst.deadline_s,
-        "p_max_w": inst.p_max_w,
-        "p_sum_w": inst.p_sum_w,
-    }
+    return allocation_request(town04_instance(k, np.random.default_rng(seed)))
 
 
 def timed(cmd: list[str]) -> tuple[float, float, str]:

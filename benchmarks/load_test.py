@@ -201,11 +201,8 @@ def frame_body(uav_id: str, index: int) -> dict[str, Any]:
     }
 
 
-def allocation_body(rng: np.random.Generator) -> dict[str, Any]:
-    from services.allocation.town04 import town04_instance
-
-    k = int(rng.integers(5, 16))
-    inst = town04_instance(k, rng, n_antennas=64)
+def allocation_request(inst: Any) -> dict[str, Any]:
+    """The ``/allocate`` JSON of one ``services.allocation`` instance (no ``solver``)."""
     return {
         "uavs": [
             {
@@ -223,8 +220,15 @@ def allocation_body(rng: np.random.Generator) -> dict[str, Any]:
         "deadline_s": inst.deadline_s,
         "p_max_w": inst.p_max_w,
         "p_sum_w": inst.p_sum_w,
-        "solver": str(rng.choice(["pso", "waterfilling"])),
     }
+
+
+def allocation_body(rng: np.random.Generator) -> dict[str, Any]:
+    from services.allocation.town04 import town04_instance
+
+    k = int(rng.integers(5, 16))
+    inst = town04_instance(k, rng, n_antennas=64)
+    return allocation_request(inst) | {"solver": str(rng.choice(["pso", "waterfilling"]))}
 
 
 # --- seeding and verification ------------------------------------------------------------------
