@@ -70,11 +70,23 @@ def test_worker_killed_mid_exam_completes_once(
             j = jobs.get_job(sess, job_id)
             return j.state, j.progress_done, j.progress_total
 
-    _wait(lambda: progress()[1] >= 3, 90, "the first worker to answer 3 questions", 0.05)
+    def records() -> int:
+        with session_scope(w.engine) as sess:
+            return sess.execute(
+                select(func.count()).select_from(ExamRecord).where(ExamRecord.exam_id == exam_id)
+            ).scalar_one()
+
+    _wait(lambda: records() >= 3, 90, "the first worker to answer 3 questions", 0.05)
+    # Frozen (SIGSTOP) before the check and the kill, so the kill lands mid-exam however fast
+    # this machine answers. Records are counted, not the job's progress, which is written at
+    # most every 0.25 s: on a quiet CI machine all 40 were done before progress showed 3.
+    os.killpg(first.pid, signal.SIGSTOP)
+    state, done, total = progress()
+    n_before = records()
     os.killpg(first.pid, signal.SIGKILL)
     first.wait(timeout=10)
-    state, done, total = progress()
-    assert state == "running" and 3 <= done < total == QUESTIONS, (state, done, total)
+    assert state == "running" and 3 <= n_before < total == QUESTIONS, (state, n_before, total)
+    assert done <= n_before, (done, n_before)
 
     start_worker(env, "w2")
     _wait(lambda: progress()[0] == "succeeded", 90, "the re-queued exam to finish", 0.2)
