@@ -39,11 +39,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.linalg.lapack import dgesv
 
 from services.allocation.learned.features import FEATURE_NAMES, N_FEATURES, slot_features
 from services.allocation.learned.l2m import (
+    WalkState,
     admission_system,
-    admit_walk,
     decoder_orders,
     instance_arrays,
     state_arrays,
@@ -68,19 +69,28 @@ DECODERS = ("ensemble", "refine", "best", "expected", "proba")
 Progress = Callable[[int, int, float], None]
 
 
-def pair_features(instance: Instance) -> np.ndarray:
-    """Scale-free coupling of every ordered pair (module doc), shape (K, K, N_PAIR), float32."""
+def pair_features(instance: Instance, gamma: np.ndarray | None = None) -> np.ndarray:
+    """Scale-free coupling of every ordered pair (module doc), shape (K, K, N_PAIR), float32.
+
+    ``gamma``: the instance's SINR targets when the caller has them. A NaN (0 · ∞, a hopeless
+    UAV) counts as e^20 − 1 before the logarithm and an infinity as 20, the clip.
+    """
     gains = np.asarray(instance.gains, dtype=float)
-    h = np.diag(gains)
+    k = gains.shape[0]
+    h = np.diagonal(gains)
+    gamma = np.asarray(instance.gamma if gamma is None else gamma, dtype=float)
+    out = np.empty((k, k, N_PAIR))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        gamma = np.asarray(instance.gamma, dtype=float)
         a = gamma[:, None] * gains / h[:, None]  # a_ij = γ_i I_ij / H_i
-        extra_in = gains * (gamma / h)[None, :]  # γ_j I_ij / H_j
-        mutual = a * a.T
-    out = np.stack([extra_in, extra_in.T, mutual], axis=-1)
-    out = np.log1p(np.nan_to_num(out, nan=_PAIR_CLIP, posinf=np.expm1(_PAIR_CLIP)))
-    out = np.minimum(out, _PAIR_CLIP)
-    out[np.arange(h.size), np.arange(h.size)] = 0.0
+        np.multiply(gains, gamma / h, out=out[..., 0])  # γ_j I_ij / H_j
+        out[..., 1] = out[..., 0].T
+        np.multiply(a, a.T, out=out[..., 2])
+        bad = np.isnan(out)
+        if bad.any():
+            out[bad] = _PAIR_CLIP
+        np.log1p(out, out=out)
+    np.minimum(out, _PAIR_CLIP, out=out)
+    out.reshape(k * k, N_PAIR)[:: k + 1] = 0.0
     return out.astype(np.float32)
 
 
@@ -135,40 +145,60 @@ def numpy_params(state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
-def _np_lin(p: dict[str, np.ndarray], name: str, x: np.ndarray) -> np.ndarray:
-    y = x @ p[name + ".weight"]
-    bias = p.get(name + ".bias")
-    return y if bias is None else y + bias
+def fused_params(p: dict[str, np.ndarray], layers: int) -> dict[str, np.ndarray]:
+    """`numpy_params` regrouped for `forward_numpy`: in each round, the four maps that read h
+    (query, key, value, the mix layer's h block) are one (d, 4d) matrix, and the pair biases
+    of all rounds one (N_PAIR, layers) matrix, so a round costs a few matmuls, not a dozen."""
+    dim = p["embed.2.weight"].shape[1]
+    out = {n: v for n, v in p.items() if n.startswith(("embed.", "head."))}
+    out["b"] = np.concatenate([p[f"b.{li}.weight"] for li in range(layers)], axis=1)
+    for li in range(layers):
+        mix = p[f"mix.{li}.weight"]
+        parts = [p[f"q.{li}.weight"], p[f"k.{li}.weight"], p[f"v.{li}.weight"], mix[:dim]]
+        out[f"h.{li}"] = np.ascontiguousarray(np.concatenate(parts, axis=1))
+        out[f"hb.{li}"] = np.concatenate([np.zeros(3 * dim), p[f"mix.{li}.bias"]])
+        out[f"vb.{li}"] = p[f"v.{li}.bias"]
+        out[f"u.{li}"] = p[f"u.{li}.weight"]
+        out[f"msg.{li}"] = np.ascontiguousarray(mix[dim : 2 * dim])
+        out[f"mean.{li}"] = np.ascontiguousarray(mix[2 * dim :])
+    return out
 
 
 def forward_numpy(
-    p: dict[str, np.ndarray], layers: int, x: np.ndarray, e: np.ndarray
+    f: dict[str, np.ndarray], layers: int, x: np.ndarray, e: np.ndarray
 ) -> np.ndarray:
     """The network's logits for one instance, in NumPy: x (K, F), e (K, K, E) → (K,).
 
-    ``p`` from `numpy_params`. Same arithmetic as the torch module, reordered for small K: the
-    pair terms are contracted with α before their linear maps (Σ_j α_ij U e_ij = U Σ_j α_ij e_ij),
-    and the mix layer's input blocks are separate matmuls instead of a concatenation.
+    ``f`` from `fused_params`. The torch module's arithmetic, regrouped for small K: the pair
+    terms are contracted with α before their linear maps (Σ_j α_ij U e_ij = U Σ_j α_ij e_ij),
+    the mix layer's input blocks are separate matmuls instead of a concatenation, and the maps
+    that share an input are one matmul.
     """
-    k, dim = x.shape[0], p["embed.2.weight"].shape[1]
-    h = _np_lin(p, "embed.2", np.maximum(_np_lin(p, "embed.0", x), 0.0))
-    diag = np.arange(k)
+    k, dim = x.shape[0], f["embed.2.weight"].shape[1]
+    h = np.maximum(x @ f["embed.0.weight"] + f["embed.0.bias"], 0.0)
+    h = h @ f["embed.2.weight"] + f["embed.2.bias"]
+    e = np.ascontiguousarray(e)
+    bias = (e.reshape(k * k, -1) @ f["b"]).reshape(k, k, layers)
+    scale = dim**-0.5
     for li in range(layers):
-        s = (h @ p[f"q.{li}.weight"]) @ (h @ p[f"k.{li}.weight"]).T * dim**-0.5
-        s += (e @ p[f"b.{li}.weight"])[..., 0]
-        s[diag, diag] = -np.inf
+        hw = h @ f[f"h.{li}"] + f[f"hb.{li}"]  # [q | k | v | mix·h + mix bias]
         if k > 1:
-            s = np.exp(s - s.max(axis=1, keepdims=True))
-            alpha = s / s.sum(axis=1, keepdims=True)
+            s = hw[:, :dim] @ hw[:, dim : 2 * dim].T
+            s *= scale
+            s += bias[:, :, li]
+            s.reshape(-1)[:: k + 1] = -np.inf  # no UAV attends to itself
+            s -= s.max(axis=1, keepdims=True)
+            np.exp(s, out=s)
+            s /= s.sum(axis=1, keepdims=True)
         else:
-            alpha = np.zeros_like(s)
-        pair = (alpha[:, :, None] * e).sum(axis=1)
-        msg = alpha @ _np_lin(p, f"v.{li}", h) + pair @ p[f"u.{li}.weight"]
-        w_mix = p[f"mix.{li}.weight"]
-        z = h @ w_mix[:dim] + msg @ w_mix[dim : 2 * dim]
-        z += h.mean(axis=0) @ w_mix[2 * dim :] + p[f"mix.{li}.bias"]
+            s = np.zeros((k, k))
+        pair = np.matmul(s[:, None, :], e)[:, 0, :]  # Σ_j α_ij e_ij, (K, E)
+        msg = s @ (hw[:, 2 * dim : 3 * dim] + f[f"vb.{li}"]) + pair @ f[f"u.{li}"]
+        z = hw[:, 3 * dim :] + msg @ f[f"msg.{li}"]
+        z += (h.sum(axis=0) / k) @ f[f"mean.{li}"]
         h = h + np.maximum(z, 0.0)
-    return _np_lin(p, "head.2", np.maximum(_np_lin(p, "head.0", h), 0.0))[:, 0]
+    hidden = np.maximum(h @ f["head.0.weight"] + f["head.0.bias"], 0.0)
+    return (hidden @ f["head.2.weight"] + f["head.2.bias"])[:, 0]
 
 
 class SetL2MSolver:
@@ -308,7 +338,7 @@ class SetL2MSolver:
         self._export()
 
     def _export(self) -> None:
-        self.params_np_ = numpy_params(self.state_)
+        self.params_np_ = fused_params(numpy_params(self.state_), self.layers)
         self.scalers_np_ = tuple(
             np.asarray(getattr(self, n + "_"), dtype=np.float64) for n in SCALERS
         )
@@ -409,6 +439,89 @@ def classic_orders(instance: Instance) -> list[np.ndarray]:
     return [np.argsort(-ratio, kind="stable"), np.argsort(-w, kind="stable")]
 
 
+class _Walks:
+    """The exact-test walks of one instance (`l2m.admit_walk`'s rule), with one shared cache.
+
+    Why not `admit_walk` itself: the decoder runs dozens of walks per instance, so the constant
+    per admission is the cost. Here a tested set's submatrix is gathered with ``take`` (a fifth
+    of the cost of fancy indexing, the same numbers into the same LAPACK ``dgesv``), and a walk
+    given a value to ``beat`` stops as soon as it cannot: its value is at most its members' plus
+    every later UAV that fits alone (``tail``).
+    """
+
+    def __init__(self, instance: Instance) -> None:
+        self.a, self.b, self.p_alone, self.p_max, self.p_sum = admission_system(instance)
+        self.cap = min(self.p_max, self.p_sum)
+        self.cache: dict[frozenset, dict[int, float] | None] = {}
+
+    def powers(self, idx: list[int]) -> list[float] | None:
+        """The minimal powers of set ``idx`` in its order, or None where it is infeasible."""
+        key = frozenset(idx)
+        if key not in self.cache:
+            _, _, p, info = dgesv(self.a.take(idx, 0).take(idx, 1), self.b.take(idx))
+            found = None
+            if info == 0:
+                pl = p.tolist()
+                if min(pl) >= 0.0 and max(pl) <= self.p_max and sum(pl) <= self.p_sum:
+                    found = pl  # the comparisons are False for NaN too
+            self.cache[key] = None if found is None else dict(zip(idx, found, strict=True))
+        hit = self.cache[key]
+        return None if hit is None else [hit[j] for j in idx]
+
+    def tail(self, walk: list[int], wl: list[float]) -> list[float]:
+        """tail[q]: Σ w over walk[q:] of the UAVs that fit alone (what a walk can still add)."""
+        out = [0.0] * (len(walk) + 1)
+        for q in range(len(walk) - 1, -1, -1):
+            i = walk[q]
+            out[q] = out[q + 1] + (wl[i] if self.p_alone[i] <= self.cap else 0.0)
+        return out
+
+    def walk(
+        self,
+        order: list[int],
+        start: WalkState | None = None,
+        history: list | None = None,
+        *,
+        beat: float = math.inf,
+        value: float = 0.0,
+        tail: list[float] | None = None,
+        wl: list[float] | None = None,
+    ) -> WalkState | None:
+        """`l2m.admit_walk` over ``order`` from ``start``; with ``beat`` (and ``value``, Σ w of
+        ``start``'s members, ``tail`` of ``order``, weights ``wl``), None as soon as the walk's
+        value provably cannot exceed ``beat``.
+
+        Why that is exact: the walk's final set lies in its members plus the UAVs of ``order``
+        still to come that fit alone, so its correctly rounded value is at most the float sum of
+        those weights, raised by the summation's rounding error bound (n + 2)·2.3e-16.
+        """
+        p_alone, cap, p_sum = self.p_alone, self.cap, self.p_sum
+        members, best, used = ([], [], 0.0) if start is None else start
+        prune = tail is not None and beat < math.inf
+        if prune:
+            slack = 1.0 + (len(order) + len(members) + 2) * 2.3e-16
+            if (value + tail[0]) * slack <= beat:
+                return None
+        for pos, i in enumerate(order):
+            if p_alone[i] <= cap and used + p_alone[i] <= p_sum:
+                if not members:
+                    pl: list[float] | None = [p_alone[i]]
+                    idx = [i]
+                else:
+                    idx = [*members, i]
+                    pl = self.powers(idx)
+                if pl is not None:
+                    if history is not None:
+                        history.append((pos, (members, best, used)))
+                    members, best, used = idx, pl, sum(pl)
+                    if prune:
+                        value += wl[i]  # type: ignore[index]
+                    continue
+            if prune and (value + tail[pos + 1]) * slack <= beat:  # type: ignore[index]
+                return None
+        return members, best, used
+
+
 def decode_walks(
     instance: Instance,
     orders: Sequence[np.ndarray],
@@ -426,30 +539,42 @@ def decode_walks(
     """
     w = instance.weights
     wl = w.tolist()
-    system, cache = admission_system(instance), {}
+    walks = _Walks(instance)
+    # Σ w of the UAVs that fit alone bounds every set; a walk that reaches it is optimal (a
+    # common case: half of paper Town04 at K = 10, where the knapsack bound adds one in 30)
+    p_alone = np.asarray(walks.p_alone)
+    bound = float(w[(p_alone <= walks.cap) & (w > 0)].sum()) * (1 - 1e-9)
+    first = [int(i) for i in orders[0] if w[i] > 0] if len(orders) else []
+    fits = [i for i in first if walks.p_alone[i] <= walks.cap]
+    if len(fits) > 1:
+        # When every UAV that fits alone fits together, every walk admits all of them (each
+        # subset of a feasible set is feasible), and the first walk, which would end on this
+        # very solve, wins: skip the walks.
+        pl = walks.powers(fits)
+        if pl is not None and _value(wl, (fits,)) >= bound:
+            sel, p = state_arrays(instance, (fits, pl, 0.0))
+            return sel, p, {"order_used": 0, "refined_without": [], "proven_optimal": True}
     walked: list[tuple] = []
     seen: list[list[int]] = []
     for n, order in enumerate(orders):
-        walk = [int(i) for i in order if w[i] > 0]  # a zero-weight UAV only adds interference
-        if walk in seen:  # the same walk admits the same set
+        walk = first if n == 0 else [int(i) for i in order if w[i] > 0]
+        # a zero-weight UAV only adds interference; the same walk admits the same set
+        if walk in seen:
             continue
         seen.append(walk)
         history: list = []
-        state = admit_walk(instance, walk, history=history, system=system, cache=cache)
+        state = walks.walk(walk, history=history)
+        assert state is not None  # no value to beat: the walk runs to its end
         walked.append((_value(wl, state), state, walk, history, n))
     walked.sort(key=lambda r: -r[0])  # best first; stable, so ties keep the earlier order
     if not refine_each:
         walked = walked[:1]
-    # Σ w of the UAVs that fit alone bounds every set; a walk that reaches it is optimal (a
-    # common case: half of paper Town04 at K = 10, where the knapsack bound adds one in 30)
-    p_alone = np.asarray(system[2])
-    bound = float(w[(p_alone <= min(system[3], system[4])) & (w > 0)].sum()) * (1 - 1e-9)
     best: tuple = (-1.0,)
     for val, state, walk, history, n in walked:
         if best[0] >= bound:  # proven optimal: no walk can do better
             break
         val, state, dropped = _refine(
-            instance, (system, cache), (val, state), walk, history, members, passes, bound
+            instance, walks, (val, state), walk, history, members, passes, bound
         )
         if val > best[0] * (1 + 1e-12):  # ties: the earlier walk
             best = (val, state, n, dropped)
@@ -465,7 +590,7 @@ def _value(wl: list[float], state: tuple) -> float:
 
 def _refine(
     instance: Instance,
-    shared: tuple[tuple, dict],
+    walks: _Walks,
     start: tuple[float, tuple],
     walk: list[int],
     history: list,
@@ -477,14 +602,14 @@ def _refine(
     each of its first ``members`` admitted UAVs, the best improvement kept, and again from there.
 
     The walk without member r agrees with the original up to r, so each re-walk resumes from the
-    state just before r joined (`greedy_admit`'s history). ``shared``: the instance's admission
-    system and the cache of tested sets. ``start``: (value, walk state). Returns (value, the
-    best walk state, dropped members' ids).
+    state just before r joined (`greedy_admit`'s history), and stops once it cannot beat the
+    best value so far (`_Walks.walk`). ``walks``: the instance's shared walks and cache.
+    ``start``: (value, walk state). Returns (value, the best walk state, dropped members' ids).
     """
     wl = instance.weights.tolist()
-    system, cache = shared
     val, best = start
     dropped: list[str] = []
+    tail = walks.tail(walk, wl) if passes and members > 0 else []
     for _ in range(passes if members > 0 else 0):
         if val >= bound:  # nothing beats a value at the upper bound
             break
@@ -495,9 +620,17 @@ def _refine(
         found = None
         for pos, state in [h for h in history[:members] if h[0] < last_reject]:
             h2: list = []
-            s2 = admit_walk(
-                instance, walk[pos + 1 :], start=state, system=system, cache=cache, history=h2
+            s2 = walks.walk(
+                walk[pos + 1 :],
+                state,
+                h2,
+                beat=val * (1 + 1e-12),
+                value=sum(wl[j] for j in state[0]),
+                tail=tail[pos + 1 :],
+                wl=wl,
             )
+            if s2 is None:  # provably no improvement
+                continue
             v2 = _value(wl, s2)
             if v2 > val * (1 + 1e-12):
                 val, best = v2, s2
@@ -510,6 +643,7 @@ def _refine(
         dropped.append(instance.ids[walk[pos]])
         history = [h for h in history if h[0] < pos] + [(pos + q, st) for q, st in h2]
         walk = walk[:pos] + walk[pos + 1 :]
+        tail = walks.tail(walk, wl)
     return val, best, dropped
 
 
