@@ -142,3 +142,82 @@ def test_weights_round_trip_through_npz(tmp_path, tiny: SetL2MSolver) -> None:
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(InvalidInput, match="not a set-L2M weights file"):
         SetL2MSolver.load(tmp_path / "junk.npz")
+
+
+def _walk_instances() -> list:
+    rng = np.random.default_rng(21)
+    out = []
+    for geometry in ("town04", "clustered", "strong_one"):
+        for budget in ("tight", "loose"):
+            for deadline in (600.0, 60.0):
+                out.append(make_instance(geometry, budget, "uniform", 12, rng, deadline_s=deadline))
+    return out
+
+
+def test_decoder_walks_admit_exactly_as_l2m_admit_walk() -> None:
+    """`_Walks.walk` is `l2m.admit_walk` (same members, the same powers bit for bit), from the
+    empty set and resumed from a history state, sharing one cache over many walks."""
+    from services.allocation.learned.l2m import admission_system, admit_walk
+    from services.allocation.learned.set_l2m import _Walks
+
+    rng = np.random.default_rng(22)
+    for inst in _walk_instances():
+        walks = _Walks(inst)
+        shared = {"system": admission_system(inst), "cache": {}}  # admit_walk's own cache
+        for _ in range(6):
+            order = [int(i) for i in rng.permutation(inst.k)]
+            hist: list = []
+            got = walks.walk(order, history=hist)
+            assert got == admit_walk(inst, order, **shared)
+            for pos, state in hist:
+                assert walks.walk(order[pos + 1 :], state) == admit_walk(
+                    inst, order[pos + 1 :], start=state, **shared
+                )
+
+
+def test_a_walk_stops_early_only_when_it_cannot_beat_the_value_given() -> None:
+    from services.allocation.learned.set_l2m import _value, _Walks
+
+    rng = np.random.default_rng(23)
+    wl_all = [inst.weights.tolist() for inst in _walk_instances()]
+    stopped = ran = 0
+    for inst, wl in zip(_walk_instances(), wl_all, strict=True):
+        walks = _Walks(inst)
+        for _ in range(6):
+            order = [int(i) for i in rng.permutation(inst.k)]
+            full = walks.walk(order)
+            value = _value(wl, full)
+            for beat in (value * 0.9, value, value * (1 + 1e-12), value * 1.1):
+                got = walks.walk(order, beat=beat, tail=walks.tail(order, wl), wl=wl)
+                if got is None:
+                    stopped += 1
+                    assert value <= beat
+                else:
+                    ran += 1
+                    assert got == full
+    assert stopped and ran
+
+
+def test_when_everything_fits_the_decoder_returns_the_first_walk() -> None:
+    """The shortcut (one solve when every UAV that fits alone fits together) returns what the
+    walks would: `l2m.decode`'s best walk, proven optimal."""
+    from services.allocation.learned.l2m import decode, decoder_orders
+    from services.allocation.learned.set_l2m import decode_walks
+    from services.allocation.town04 import town04_instance
+
+    model = shipped_model()
+    rng = np.random.default_rng(24)
+    whole = 0
+    for _ in range(12):
+        inst = town04_instance(10, rng)
+        proba = model.predict_proba(inst)
+        orders = decoder_orders(proba, inst.weights, "best")
+        plain = decode(inst, proba, orders=orders)
+        sel, p, diag = decode_walks(inst, orders, 16, 3, refine_each=True)
+        if not diag["proven_optimal"] or sel.sum() < 2:
+            continue
+        whole += 1
+        np.testing.assert_array_equal(sel, plain.selected)
+        np.testing.assert_allclose(p, plain.power_w, rtol=1e-12)
+        assert diag["order_used"] == plain.diagnostics["order_used"] == 0
+    assert whole >= 3

@@ -74,10 +74,11 @@ def check_size(instance: Instance, k_max: int, solver: str) -> None:
         )
 
 
-def admission_system(instance: Instance) -> tuple:
-    """(A = I − D F, b = D σ², single-user powers as a list, P_max and P_sum with tolerance)."""
+def admission_system(instance: Instance, gamma: np.ndarray | None = None) -> tuple:
+    """(A = I − D F, b = D σ², single-user powers as a list, P_max and P_sum with tolerance);
+    ``gamma``: the instance's SINR targets when the caller has computed them already."""
     gains = instance.gains
-    d = instance.gamma / np.diag(gains)
+    d = (instance.gamma if gamma is None else gamma) / np.diag(gains)
     a_full = -d[:, None] * gains
     a_full[np.diag_indices(instance.k)] = 1.0
     b_full = d * instance.noise_power_w

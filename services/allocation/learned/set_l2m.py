@@ -344,13 +344,14 @@ class SetL2MSolver:
         )
 
     # --- inference ------------------------------------------------------------------------
-    def predict_proba(self, instance: Instance) -> np.ndarray:
-        """Predicted probability that each UAV is in the optimal set, shape (K,)."""
+    def predict_proba(self, instance: Instance, gamma: np.ndarray | None = None) -> np.ndarray:
+        """Predicted probability that each UAV is in the optimal set, shape (K,) (``gamma``:
+        the instance's SINR targets when the caller has them)."""
         if not hasattr(self, "params_np_"):
             raise InvalidInput("l2m_set: model is not fitted; call fit() or load()")
         if instance.k == 0:
             return np.zeros(0)
-        x, e = self._scaled64(node_features(instance), pair_features(instance))
+        x, e = self._scaled64(node_features(instance), pair_features(instance, gamma))
         logits = forward_numpy(self.params_np_, self.layers, x, e)
         with np.errstate(over="ignore"):
             return 1.0 / (1.0 + np.exp(-logits))
@@ -366,14 +367,20 @@ class SetL2MSolver:
         decoder = decoder or self.decoder
         if instance.k == 0:
             return make_decision(instance, np.zeros(0, dtype=bool), np.zeros(0))
-        proba = self.predict_proba(instance)
+        gamma = instance.gamma  # computed once for the features, orders and walks
+        proba = self.predict_proba(instance, gamma)
         refined = decoder in ("ensemble", "refine")
         orders = decoder_orders(proba, instance.weights, "best" if refined else decoder)
         if decoder == "ensemble":
-            orders += classic_orders(instance)
+            orders += classic_orders(instance, gamma)
         members = refine_members if refined else 0
         sel, power, diag = decode_walks(
-            instance, orders, members, refine_passes, refine_each=decoder == "ensemble"
+            instance,
+            orders,
+            members,
+            refine_passes,
+            refine_each=decoder == "ensemble",
+            gamma=gamma,
         )
         return make_decision(
             instance,
@@ -428,14 +435,19 @@ class SetL2MSolver:
         return est
 
 
-def classic_orders(instance: Instance) -> list[np.ndarray]:
+def classic_orders(instance: Instance, gamma: np.ndarray | None = None) -> list[np.ndarray]:
     """The two robust constructive orders: value per interference-free power w_k / p⁰_k
-    (p⁰_k = γ_k σ² / H_k) and value alone, both decreasing (stable, so ties keep index order)."""
+    (p⁰_k = γ_k σ² / H_k) and value alone, both decreasing (stable, so ties keep index order).
+
+    ``gamma``: the instance's SINR targets when the caller has them. A ratio past the float
+    range counts as the largest float (ties among such UAVs keep index order)."""
     w = instance.weights
-    p0 = instance.gamma * instance.noise_power_w / np.diag(instance.gains)
+    gamma = instance.gamma if gamma is None else gamma
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        p0 = gamma * instance.noise_power_w / np.diagonal(instance.gains)
         ratio = np.where(p0 > 0, w / p0, np.inf)
-    ratio = np.nan_to_num(ratio, nan=0.0)
+    # w ≥ 0 and p0 ≥ 0, so the only NaN is 0/0-like: it reads 0 (as `np.nan_to_num` would)
+    ratio = np.minimum(np.fmax(ratio, 0.0), np.finfo(float).max)
     return [np.argsort(-ratio, kind="stable"), np.argsort(-w, kind="stable")]
 
 
@@ -449,8 +461,8 @@ class _Walks:
     every later UAV that fits alone (``tail``).
     """
 
-    def __init__(self, instance: Instance) -> None:
-        self.a, self.b, self.p_alone, self.p_max, self.p_sum = admission_system(instance)
+    def __init__(self, instance: Instance, gamma: np.ndarray | None = None) -> None:
+        self.a, self.b, self.p_alone, self.p_max, self.p_sum = admission_system(instance, gamma)
         self.cap = min(self.p_max, self.p_sum)
         self.cache: dict[frozenset, dict[int, float] | None] = {}
 
@@ -529,21 +541,22 @@ def decode_walks(
     passes: int = 1,
     *,
     refine_each: bool = False,
+    gamma: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """L2M's decoder (`l2m.decode`: the best exact-test walk over ``orders``), then up to
     ``passes`` rounds of drop-one and refill (`_refine`) on the winning walk or, with
-    ``refine_each``, on every distinct walk, the best result kept.
+    ``refine_each``, on every distinct walk, the best result kept (``gamma``: the instance's
+    SINR targets when the caller has them).
 
     One admission system serves all walks. Returns (selected, minimal powers, diagnostics:
     order_used, the index in ``orders`` of the walk that won, and its refined_without).
     """
     w = instance.weights
     wl = w.tolist()
-    walks = _Walks(instance)
+    walks = _Walks(instance, gamma)
     # Σ w of the UAVs that fit alone bounds every set; a walk that reaches it is optimal (a
     # common case: half of paper Town04 at K = 10, where the knapsack bound adds one in 30)
-    p_alone = np.asarray(walks.p_alone)
-    bound = float(w[(p_alone <= walks.cap) & (w > 0)].sum()) * (1 - 1e-9)
+    bound = float(w[(walks.b <= walks.cap) & (w > 0)].sum()) * (1 - 1e-9)
     first = [int(i) for i in orders[0] if w[i] > 0] if len(orders) else []
     fits = [i for i in first if walks.p_alone[i] <= walks.cap]
     if len(fits) > 1:
