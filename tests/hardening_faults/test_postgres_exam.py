@@ -26,6 +26,7 @@ from services.gae.schemas import ExamCreate
 from services.jobs import service as jobs
 from tests.gae.world import M0_CAPTIONS, make_world
 from tests.hardening_faults.conftest import PrivatePostgres, wait_until
+from tests.stepping import freeze_when
 from tests.workers.conftest import spawn_worker, worker_env
 from tests.workers.test_fault import MANY_CAPTIONS
 from workers.celery_app import send_exam_job
@@ -75,11 +76,10 @@ def test_postgres_restart_mid_exam_finishes_it_once(
             ).scalar_one()
 
     try:
-        wait_until(lambda: records() >= 3, timeout_s=240, what="the exam to start")
-        # Frozen (SIGSTOP) while the server goes down, so the outage lands mid-exam however
-        # fast this machine answers. Records are counted, not the job's progress, which is
-        # written at most every 0.25 s and could show 3 after the last question.
-        os.killpg(worker.pid, signal.SIGSTOP)
+        # Stepped in short slices until 3 answers are committed, then frozen (SIGSTOP) while
+        # the server goes down, so the outage lands mid-exam however fast this machine
+        # answers. Records are counted, not the job's progress (written at most every 0.25 s).
+        freeze_when(worker.pid, lambda: records() >= 3, timeout_s=240, what="the exam to start")
         try:
             private_pg.stop("immediate")
         finally:

@@ -38,6 +38,7 @@ from services.jobs import service as jobs
 from services.memory.server import free_port, port_open
 from tests.gae.world import M0_CAPTIONS, make_world
 from tests.hardening_faults.conftest import wait_until
+from tests.stepping import freeze_when
 from tests.workers.conftest import spawn_worker, worker_env
 from tests.workers.test_fault import MANY_CAPTIONS
 from workers.celery_app import send_exam_job
@@ -151,11 +152,14 @@ def test_redis_restart_mid_exam_finishes_every_exam_once(
         return job(job_a).state == "succeeded" and job(job_b).state == "succeeded"
 
     try:
-        wait_until(lambda: _records(w.engine, exam_a) >= 2, timeout_s=180, what="exam A to start")
-        # Frozen mid-exam (SIGSTOP), so however fast this machine answers, the kill lands while
-        # A runs. Records are counted, not the job's progress, which is written at most every
-        # 0.25 s: on a quiet machine all 40 questions were done before it showed the second.
-        os.killpg(worker.pid, signal.SIGSTOP)
+        # Stepped in short slices until A has 2 committed answers, then frozen (SIGSTOP), so
+        # however fast this machine answers, the kill lands while A runs (polling a running
+        # worker, then stopping it, lost that race on quiet machines). Records are counted,
+        # not the job's progress, which is written at most every 0.25 s.
+        freeze_when(
+            worker.pid, lambda: _records(w.engine, exam_a) >= 2, timeout_s=180,
+            what="exam A to start",
+        )  # fmt: skip
         try:
             private_redis.kill()  # the running message (unacked) and B's queued one are gone
             a = job(job_a)

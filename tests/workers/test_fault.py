@@ -16,6 +16,7 @@ from services.gae.models import ExamRecord
 from services.gae.schemas import ExamCreate
 from services.jobs import service as jobs
 from tests.gae.world import M0_CAPTIONS, make_world
+from tests.stepping import freeze_when
 from tests.workers.conftest import broker_settings, worker_env
 from workers.celery_app import send_exam_job
 
@@ -76,11 +77,10 @@ def test_worker_killed_mid_exam_completes_once(
                 select(func.count()).select_from(ExamRecord).where(ExamRecord.exam_id == exam_id)
             ).scalar_one()
 
-    _wait(lambda: records() >= 3, 90, "the first worker to answer 3 questions", 0.05)
-    # Frozen (SIGSTOP) before the check and the kill, so the kill lands mid-exam however fast
-    # this machine answers. Records are counted, not the job's progress, which is written at
-    # most every 0.25 s: on a quiet CI machine all 40 were done before progress showed 3.
-    os.killpg(first.pid, signal.SIGSTOP)
+    # Stepped in short slices until 3 answers are committed, then left frozen (SIGSTOP), so
+    # the kill lands mid-exam however fast this machine answers (stop 28: polling a running
+    # worker saw all 40 before the third). Records are counted, not the throttled progress.
+    freeze_when(first.pid, lambda: records() >= 3, timeout_s=90, what="3 committed answers")
     state, done, total = progress()
     n_before = records()
     os.killpg(first.pid, signal.SIGKILL)
