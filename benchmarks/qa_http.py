@@ -21,6 +21,8 @@ seeds of ``benchmarks/qa_open.py`` or the pre-registered block 7000–7099):
 - ``fresh70`` 70–72 (committed 2026-12-22, session 11, before any run on it): the block for
   the index-fusion / support / confidence changes of that session, measured once after the
   calibration refit; 60–62 is re-measured beside it for comparison only.
+- ``fresh80`` 80–82 (committed 2026-12-22, before any run on it): the block for the count
+  kind / confidence changes of issue 17's count work, measured once after the calibration refit.
 - ``dev`` 0–2: what those changes were developed on (``--seeds`` picks a subset).
 
     nice -n 10 python -m benchmarks.qa_http --split calibration --calibrate
@@ -48,7 +50,7 @@ from benchmarks.qa_open import FRAMES_PER_UAV, PRESETS, calibrate, markdown, sum
 
 SPLITS = {
     "dev": [0, 1, 2], "calibration": [10, 11], "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
-    "fresh70": [70, 71, 72],
+    "fresh70": [70, 71, 72], "fresh80": [80, 81, 82],
 }  # fmt: skip
 BATCH = 100
 PORT_BASE = 18100  # this session's port range (181xx); --port-base for a second run beside it
@@ -120,6 +122,11 @@ def ask_all(
             "confidence": pred.get("confidence"), "raw": guess.get("raw", pred.get("confidence")),
             "ms": round(ms, 2), "expected": q.expected,
         })  # fmt: skip
+        if q.family == "count":  # what was counted, to read a count's errors afterwards
+            rows[-1]["objects"] = [
+                {k: o.get(k) for k in ("id", "label", "labels", "observations", "similarity")}
+                for o in pred.get("objects") or []
+            ]
     return rows
 
 

@@ -99,7 +99,7 @@ def register(app: typer.Typer) -> None:
                 help="With --qa: as a user gets it (benchmarks/qa_http.py): frames uploaded "
                 "over HTTP into a fresh stack per scenario, the persisted object index, /ask "
                 "over HTTP; --qa-split fresh50 (50-52, the default), fresh60 (60-62), "
-                "fresh70 (70-72) or calibration (10-11).",
+                "fresh70 (70-72), fresh80 (80-82) or calibration (10-11).",
             ),
         ] = False,
     ) -> None:

@@ -41,7 +41,7 @@ def test_threshold_is_the_lowest_keeping_confidently_wrong_under_target(tmp_path
 
 def test_http_seed_blocks_are_disjoint_from_calibration_and_prereg() -> None:
     cal = set(SPLITS["calibration"])
-    for name in ("fresh50", "fresh60", "fresh70"):
+    for name in ("fresh50", "fresh60", "fresh70", "fresh80"):
         block = set(SPLITS[name])
         assert not block & cal
         assert not block & (set(IN_PROCESS["report"]) | set(IN_PROCESS["confirm"]))
