@@ -134,6 +134,20 @@ def normalise_label(text: str) -> str:
     return " ".join([*words[:-1], singular(words[-1])])
 
 
+@lru_cache(maxsize=8192)
+def kind_phrase(label: str) -> str:
+    """The kind a label names, read the way a caption is read: compound nouns and head noun,
+    adjective / participle modifiers left out ("injured person" → "person", "electric scooter"
+    → "scooter"; "police car" stays). A detector's label keeps its modifiers ("injured person",
+    :func:`split_label`) while a caption's and a query's phrase drop them, so without this one
+    kind named two ways would compare by embedding alone (0.55 for this pair)."""
+    words = normalise_label(label)
+    if " " not in words:
+        return words
+    got = extract_captions([f"the {words}"])[0]
+    return got[0].phrase if len(got) == 1 else words
+
+
 def extract_captions(captions: Sequence[str]) -> list[tuple[Mention, ...]]:
     """The mentions of each caption (repeated captions cached).
 

@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session
 from services.db.models import Frame, Uav
 from services.errors import InvalidInput, NotFound
 from services.objects import vectors
-from services.objects.extract import extract_captions, normalise_label
+from services.objects.extract import extract_captions, kind_phrase, normalise_label
 from services.objects.index import (
     catch_up,
     index_version,
@@ -245,6 +245,9 @@ def _text_similarities(session: Session, store: Any, embedder: Any, text: str) -
             phrase, choices, scorer=fuzz.ratio, score_cutoff=FUZZY_MIN_SCORE, limit=None
         ):
             scored[p] = max(scored.get(p, 0.0), score / 100.0)
+    for p in by_phrase:  # a more specific name of the query's kind ("injured person": person)
+        if p not in scored and " " in p and kind_phrase(p) == phrase:
+            scored[p] = 1.0
     for p, s in scored.items():
         for iid in by_phrase[p]:
             sims[iid] = max(sims.get(iid, 0.0), s)
