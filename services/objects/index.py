@@ -149,6 +149,8 @@ def _merge_with_detections(
             m, d = caption[r], dets[c]
             attrs = {**d.attributes, **m.attributes}  # the caption's words win per kind
             alias = d.phrase if d.phrase != m.phrase else None  # the detector's word
+            if alias is not None:  # kept: what the detector called it, when the caption differs
+                attrs["detector"] = [alias]
             both = "caption+detection"
             merged.append(Mention(m.phrase, attrs, both, d.position, d.radius_m, d.score, alias))
             used_c.add(r)

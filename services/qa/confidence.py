@@ -43,12 +43,36 @@ def absent(source: Any) -> float:
     return 0.8 if source.frames() else 0.3
 
 
-def count(solid: list[Any], found: list[Any], source: Any) -> float:
+NEAR_MISS_WEIGHT = 0.5  # a found instance not counted: how much its support moves the doubt
+OTHER_KIND_WEIGHT = 0.2  # one left out as another kind (its name disputed): a smaller doubt
+
+
+def count(
+    solid: list[Any], found: list[Any], source: Any, *, other_kind: frozenset[int] = frozenset()
+) -> float:
+    """How far a count is from flipping: a count is right only when every counted instance is
+    a real one of the kind and no uncounted one is, so the score is the product of each
+    counted instance's support (its sightings, and its detector placements once the memory has
+    detections) and, for each instance found but not counted, one less the chance it was real
+    after all (seen more than once, so a lone caption error costs nothing; one left out as
+    another kind, ``other_kind`` ids, weighs less). It falls with every weakly supported
+    instance and every near miss, so the calibration can tell a count that had nothing to
+    decide from one that sat on an edge."""
     if not solid:
         return absent(source) * 0.8
-    per = min(_support(int(i.observations), 4.0) for i in solid)
-    dropped = len(found) - len(solid)
-    return per * (0.85 if dropped else 1.0) * (0.95 ** max(0, len(solid) - 3))
+    ids = {i.id for i in solid}
+    placed = any(int(getattr(i, "located", 0)) for i in found)
+    score = 1.0
+    for i in solid:
+        s = _support(int(i.observations), 4.0)
+        if placed:
+            s *= _support(int(i.located), 2.0)
+        score *= s
+    for j in found:
+        if j.id not in ids:
+            w = OTHER_KIND_WEIGHT if j.id in other_kind else NEAR_MISS_WEIGHT
+            score *= 1.0 - w * _support(int(j.observations) - 1, 4.0)
+    return score
 
 
 def attribute(best: Any, support: float, n_coloured: int) -> float:

@@ -14,8 +14,9 @@ import inflect
 
 from services.qa import confidence as conf
 from services.qa.instances import Instance, ObjectSource, Query
+from services.qa.lexicon import Lexicon, default_lexicon
 from services.qa.parser import ParsedQuestion, Target
-from services.qa.reader import ReaderAnswer
+from services.qa.reader import ReaderAnswer, target_grade
 from services.qa.spans import uav_matches
 
 NEAR_M = 40.0  # "near", "next to": centres within this (plus both radii)
@@ -250,16 +251,43 @@ class Reader:
     def _count(self) -> ReaderAnswer:
         found = self._subject(all_instances=True)
         located = any(i.located for i in found)  # the memory's frames carry detections
+        other = self._other_kind(found)
         solid = [
-            i for i in found if i.observations >= MIN_COUNT_OBS and (i.located > 0 or not located)
-        ]
+            i for i in found
+            if i.observations >= MIN_COUNT_OBS and (i.located > 0 or not located)
+            and i.id not in other
+        ]  # fmt: skip
         n = len(solid)
         noun = self.p.target_text or "thing"
         return ReaderAnswer(
             "count", f"I count {_words(n)} distinct {_plural(noun, n)}.", count=n,
             uav_ids=sorted({u for i in solid for u in i.uav_ids}), supporting_ids=_frames(solid),
-            objects=_objects(solid), confidence=conf.count(solid, found, self.src),
+            objects=_objects(solid),
+            confidence=conf.count(solid, found, self.src, other_kind=other),
         )  # fmt: skip
+
+    def _other_kind(self, found: list[Instance]) -> frozenset[int]:
+        """The instances that are another kind than the question's although a phrase of theirs
+        matched: their main name (what most of their sightings call them), or the detector's
+        word in most of their sightings, names a kind that is neither the question's nor a
+        more general one of it (a taxi some captions call "a car"; a bicycle a captioner kept
+        calling a scooter, boxed as a bicycle). The product's lexicon decides what is a kind of
+        what; an instance with one name only is what it was found as."""
+        target = self.p.target
+        if target is None:
+            return frozenset()
+        kind = Target(target.entity, None, (), target.free_text)  # the kind, not its states
+        lex = getattr(self.src, "lex", None) or default_lexicon()
+        out = set()
+        for i in found:
+            names = [i.label] if len(set(i.labels)) > 1 else []
+            det = i.attributes.get("detector") or {}
+            top = max(det, key=lambda w: det[w]) if det else None
+            if top is not None and 2 * det[top] >= i.observations:
+                names.append(top)
+            if any(_another_kind(kind, w, lex) for w in names):
+                out.add(i.id)
+        return frozenset(out)
 
     def _attribute(self) -> ReaderAnswer:
         found = self._subject(uncoloured=True)
@@ -378,6 +406,16 @@ class Reader:
             uav_ids=sorted({u for i in found for u in i.uav_ids}), objects=_objects(found),
             supporting_ids=_frames(found), confidence=conf.describe(found),
         )  # fmt: skip
+
+
+def _another_kind(kind: Target, word: str, lex: Lexicon) -> bool:
+    """Whether ``word`` names neither ``kind`` (or a kind of it) nor a more general kind."""
+    if target_grade(kind, word, lex) is not None:
+        return False
+    for m in lex.mentions(word):  # "vehicle" for a car: more general, not another kind
+        if target_grade(Target(m.entity), kind.entity.label, lex) is not None:
+            return False
+    return True
 
 
 def primary(found: list[Instance]) -> list[Instance]:

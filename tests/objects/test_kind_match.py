@@ -31,9 +31,7 @@ def test_person_finds_the_injured_person_a_detector_named(env: Env) -> None:
     rows = [
         ("uav-01", 0, 10.0 + k, (100.0, 200.0, CAMERA_UP), "A road beside a building.")
         for k in range(3)
-    ] + [
-        ("uav-01", 0, 20.0 + k, (-300.0, 50.0, CAMERA_UP), "A street corner.") for k in range(3)
-    ]
+    ] + [("uav-01", 0, 20.0 + k, (-300.0, 50.0, CAMERA_UP), "A street corner.") for k in range(3)]
     dets = {k: [{"label": "injured person", "position": [101.0, 201.0, 0.0]}] for k in range(3)}
     dets.update({k: [{"label": "police car", "position": [-299.0, 51.0, 0.0]}] for k in (3, 4, 5)})
     env.upload(rows, detections=dets)
