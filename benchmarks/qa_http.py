@@ -124,7 +124,10 @@ def ask_all(
         })  # fmt: skip
         if q.family == "count":  # what was counted, to read a count's errors afterwards
             rows[-1]["objects"] = [
-                {k: o.get(k) for k in ("id", "label", "labels", "observations", "similarity")}
+                {
+                    k: o.get(k)
+                    for k in ("id", "label", "labels", "observations", "similarity", "attributes")
+                }
                 for o in pred.get("objects") or []
             ]
     return rows

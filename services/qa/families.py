@@ -13,7 +13,14 @@ from collections.abc import Callable
 import inflect
 
 from services.qa import confidence as conf
-from services.qa.instances import Instance, ObjectSource, Query
+from services.qa.instances import (
+    DETECTION_RADIUS_M,
+    FRAGMENT_RATIO,
+    FRAGMENT_REACH,
+    Instance,
+    ObjectSource,
+    Query,
+)
 from services.qa.lexicon import Lexicon, default_lexicon
 from services.qa.parser import ParsedQuestion, Target
 from services.qa.reader import ReaderAnswer, target_grade
@@ -24,6 +31,7 @@ SECTOR_M = 250.0  # "north of X": how far a compass relation reaches
 BETWEEN_M = 25.0  # "between A and B": off the A–B segment by at most this
 NEAREST_MARGIN_M = 10.0  # "nearest X": a runner-up this much further leaves no doubt
 MIN_COUNT_OBS = 2  # an instance seen once is a likely caption error: not counted
+FRAGMENT_MAX_OBS = 12  # "a few sightings": a count checks these for a misnamed fragment
 
 
 _INFLECT = inflect.engine()  # built at import: its first use costs seconds
@@ -251,7 +259,7 @@ class Reader:
     def _count(self) -> ReaderAnswer:
         found = self._subject(all_instances=True)
         located = any(i.located for i in found)  # the memory's frames carry detections
-        other = self._other_kind(found)
+        other = self._other_kind(found) | self._misnamed(found)
         solid = [
             i for i in found
             if i.observations >= MIN_COUNT_OBS and (i.located > 0 or not located)
@@ -265,6 +273,36 @@ class Reader:
             objects=_objects(solid),
             confidence=conf.count(solid, found, self.src, other_kind=other),
         )  # fmt: skip
+
+    def _misnamed(self, found: list[Instance]) -> frozenset[int]:
+        """Index instances that are a better-seen object seen under another name in a few of
+        its frames: at most ``FRAGMENT_MAX_OBS`` sightings, within ``FRAGMENT_REACH`` fusion
+        gates of an instance a detector placed that was seen ``FRAGMENT_RATIO`` times as
+        often, and never in a frame with it (two objects in one frame are two objects) — the
+        bicycle a detector and a captioner called an e-scooter in 9 of its 182 views. The
+        frame path joins its own fragments while fusing (``instances._absorb_colour_errors``)."""
+        out: set[int] = set()
+        if not any(i.source == "index" for i in found):
+            return frozenset()
+        from services.objects.fuse import GATE_MARGIN_M  # the index's own fusion gate
+
+        for i in found:
+            if i.source != "index" or not MIN_COUNT_OBS <= i.observations <= FRAGMENT_MAX_OBS:
+                continue
+            reach = FRAGMENT_REACH * (2 * max(i.radius_m, DETECTION_RADIUS_M) + GATE_MARGIN_M)
+            near = (i.position[0], i.position[1], reach)
+            frames = set(i.frame_ids)
+            for j in self.src.find(Query(target=None, near=near)):
+                gate = math.hypot(i.radius_m, j.radius_m) + GATE_MARGIN_M
+                if (
+                    j.id != i.id and j.located > 0
+                    and j.observations >= FRAGMENT_RATIO * i.observations
+                    and i.distance_m(j.position) <= FRAGMENT_REACH * gate
+                    and not frames & set(j.frame_ids)
+                ):  # fmt: skip
+                    out.add(i.id)
+                    break
+        return frozenset(out)
 
     def _other_kind(self, found: list[Instance]) -> frozenset[int]:
         """The instances that are another kind than the question's although a phrase of theirs

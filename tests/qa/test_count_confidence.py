@@ -64,3 +64,18 @@ def test_the_detectors_word_in_most_sightings_decides_the_kind() -> None:
 def test_no_instance_is_absence_not_a_count() -> None:
     src = Source({})
     assert conf.count([], [], src) == conf.absent(src) * 0.8
+
+
+def test_a_few_views_of_a_better_seen_object_under_another_name_are_not_counted() -> None:
+    # a bicycle seen 173 times; in 9 other frames the detector and captioner called it an
+    # e-scooter, at the same spot: that is the bicycle misnamed, not a second scooter
+    real = replace(_inst(12, "scooter", (90.0, 50.0), 150, 150, ["uav-02"]), labels=["scooter"])
+    bike = _inst(13, "bicycle", (45.0, -74.0), 173, 170, ["uav-01"])
+    ghost = replace(_inst(14, "scooter", (45.5, -74.2), 9, 9, ["uav-03"]), frame_ids=list(range(9)))
+    question = parse_question("How many scooters did you see?")
+    src = Source({"scooter": [real, ghost], "": [real, bike, ghost]})
+    assert read_family(question, src).count == 1
+    # seen in one frame with the bicycle: two objects, both counted
+    seen_together = replace(ghost, frame_ids=[*ghost.frame_ids, bike.frame_ids[0]])
+    src = Source({"scooter": [real, seen_together], "": [real, bike, seen_together]})
+    assert read_family(question, src).count == 2
