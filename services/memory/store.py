@@ -413,9 +413,10 @@ class MemoryStore:
     ) -> list[list[MemoryHit]]:
         """:meth:`search_text` for several query vectors in one Milvus call, one list each.
 
-        One round trip instead of one per vector. The server's work is not shared: Milvus
-        Lite's brute force reads every row for each query vector (measured over 10⁵ rows:
-        about 49 server CPU-ms per vector, the same batched or not).
+        One round trip instead of one per vector. The server's work is barely shared: Milvus
+        Lite's brute force reads every row for each query vector. Measured over 10⁵ rows
+        (``benchmarks/lite_batch_cost.py``, top-5): 47 server CPU-ms for one vector, 104 for
+        two, 101 for three; top-200: 89, 186, 208 (the rows returned cost too).
         """
         k = _check_k(k, "k")
         vecs = [
