@@ -15,6 +15,8 @@ from services.errors import InvalidInput
 from services.memory.schemas import Collection, MemoryFilter, MemoryHit, merge_filters
 from services.memory.store import MemoryStore
 
+MAX_PLANNED = 256  # vectors embed_many keeps for later rounds (a plan holds a handful)
+
 
 class Retriever(Protocol):
     """Text, position and time retrieval (ReMEmbR's three tools) over one memory view."""
@@ -58,6 +60,7 @@ class MemoryRetriever:
         self.collection: Collection = collection
         self.base_filter = base_filter
         self.calls = 0  # N_ret for the GAE's overhead accounting
+        self._planned: dict[str, np.ndarray] = {}  # embed_many's vectors, by query text
 
     def _filters(self, filters: MemoryFilter | None) -> MemoryFilter | None:
         return merge_filters(self.base_filter, filters)
@@ -68,13 +71,40 @@ class MemoryRetriever:
         if not isinstance(query, str) or not query.strip():
             raise InvalidInput("query must be a non-empty string", details={"field": "query"})
         self.calls += 1
-        vec = self.embedder.encode_one(query)
+        vec = self._planned.get(query)
+        if vec is None:
+            vec = self.embedder.encode_one(query)
         return self.store.search_text(self.collection, vec, k=k, filters=self._filters(filters))
+
+    def embed_many(self, queries: Sequence[str]) -> None:
+        """Embed queries the caller may search later in one batch; ``search_text`` reuses them.
+
+        One forward pass for a plan's rephrasings, while each is still searched only when
+        needed (a Milvus search costs per query vector; a batch of them barely less).
+        """
+        fresh = [q for q in dict.fromkeys(queries) if isinstance(q, str) and q.strip()]
+        fresh = [q for q in fresh if q not in self._planned]
+        if not fresh:
+            return
+        encode = getattr(self.embedder, "encode", None)
+        vecs = (
+            list(encode(fresh))
+            if encode is not None
+            else [self.embedder.encode_one(q) for q in fresh]
+        )
+        self._planned.update(zip(fresh, vecs, strict=True))
+        while len(self._planned) > MAX_PLANNED:
+            self._planned.pop(next(iter(self._planned)))
 
     def search_text_many(
         self, queries: Sequence[str], *, k: int, filters: MemoryFilter | None = None
     ) -> list[list[MemoryHit]]:
-        """Top-``k`` for each query, embedded in one batch and searched in one Milvus call."""
+        """Top-``k`` for each query, embedded in one batch and searched in one Milvus call.
+
+        One round trip, not one pass: Milvus Lite's server CPU for two vectors is about twice
+        that of one (``MemoryStore.search_text_many``). Use it for queries all of whose hits
+        the caller reads.
+        """
         if not queries or any(not isinstance(q, str) or not q.strip() for q in queries):
             raise InvalidInput("queries must be non-empty strings", details={"field": "queries"})
         self.calls += 1

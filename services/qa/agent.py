@@ -223,7 +223,7 @@ def _extractive(
     pool = _Pool()
     trace: list[dict[str, Any]] = [{"step": "parse", **parsed.as_dict()}]
     queries = text_queries(parsed)
-    prefetched = _prefetch(retriever, queries[:max_rounds], top_k, trace, deadline)
+    _prefetch(retriever, queries[:max_rounds], trace, deadline)
     rounds = 0
     position_done = False
     while rounds < max_rounds:
@@ -257,26 +257,13 @@ def _extractive(
             break
         query = queries.pop(0)
         rounds += 1
-        if query in prefetched:  # answered by the batched call: no second round trip
-            hits = prefetched.pop(query)
-            trace.append(
-                {
-                    "round": rounds,
-                    "tool": "search_text",
-                    "args": {"query": query, "k": top_k},
-                    "hits": len(hits),
-                    "ms": 0.0,
-                    "prefetched": True,
-                }
-            )
-        else:
-            hits = _timed_tool(
-                trace,
-                rounds,
-                "search_text",
-                {"query": query, "k": top_k},
-                lambda q=query: retriever.search_text(q, k=top_k),
-            )
+        hits = _timed_tool(  # searched only now: most questions stop after the first round
+            trace,
+            rounds,
+            "search_text",
+            {"query": query, "k": top_k},
+            lambda q=query: retriever.search_text(q, k=top_k),
+        )
         trace[-1]["new"] = pool.add(hits)
         if not hits:  # an empty memory (or filter) will not fill up on a rephrase
             break
@@ -295,33 +282,32 @@ def _extractive(
 def _prefetch(
     retriever: Retriever,
     planned: list[str],
-    top_k: int,
     trace: list[dict[str, Any]],
     deadline: float,
-) -> dict[str, list[Any]]:
-    """Every text query the rounds may need, embedded and searched in one call.
+) -> None:
+    """Every text query the rounds may need embedded in one batch; each searched in its round.
 
-    Each round's query is fixed before any hit is seen (question, entity, synonyms), so asking
-    them together gives the very hits the rounds would get one by one, for the price of one
-    search: on Milvus Lite a search costs a pass over the whole collection whatever the number
-    of query vectors. Rounds that end early simply leave the rest unused. Retrievers without
-    ``search_text_many`` (and single-query plans) keep the round-by-round path.
+    Each round's query is fixed before any hit is seen (question, entity, synonyms), so the
+    model embeds them together (one forward pass) and the rounds' searches reuse the vectors.
+    The searches themselves are not batched: on Milvus Lite a search of three vectors costs
+    about twice one of one (measured over 10⁵ rows, top-5: 101 against 47 server CPU-ms;
+    ``benchmarks/lite_batch_cost.py``), and most questions stop after the first round, so
+    searching the later rounds' queries up front would pay for vectors the answer never reads.
+    Retrievers without ``embed_many`` (and single-query plans) embed round by round.
     """
-    many = getattr(retriever, "search_text_many", None)
-    if many is None or len(planned) < 2 or time.monotonic() > deadline:
-        return {}
+    embed = getattr(retriever, "embed_many", None)
+    if embed is None or len(planned) < 2 or time.monotonic() > deadline:
+        return
     t0 = time.perf_counter()
-    results = many(planned, k=top_k)
+    embed(planned)
     trace.append(
         {
             "round": 1,
-            "tool": "search_text_many",
-            "args": {"queries": planned, "k": top_k},
-            "hits": sum(len(r) for r in results),
+            "tool": "embed_many",
+            "args": {"queries": planned},
             "ms": round((time.perf_counter() - t0) * 1000, 2),
         }
     )
-    return dict(zip(planned, results, strict=True))
 
 
 def corroboration_reach_m(ev: Evidence) -> float:

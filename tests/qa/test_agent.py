@@ -107,18 +107,21 @@ def test_batched_rounds_answer_like_round_by_round(memory, question):
     want = {e.memory_id: e.score for e in plain.evidence}
     assert got.keys() == want.keys()
     assert all(abs(got[i] - want[i]) < 1e-4 for i in got)
-    # one embedding batch + one search for every text round, one query for every check
-    text_calls = [s for s in batched.trace if s.get("tool") == "search_text_many"]
-    assert len(text_calls) == 1 and text_calls[0]["args"]["queries"][0] == question
+    # one embedding batch for the plan, one search per round used, one query for every check
+    embeds = [s for s in batched.trace if s.get("tool") == "embed_many"]
+    assert len(embeds) == 1 and embeds[0]["args"]["queries"][0] == question
     assert len([s for s in batched.trace if s.get("step") == "corroborate"]) <= 1
     plain_calls = [s["tool"] for s in plain.trace if s.get("tool")]
-    assert batched_ret.calls <= len(plain_calls) - plain_calls.count("search_text") + 1
+    assert batched_ret.calls <= len(plain_calls)
+    batched_text = [s["args"]["query"] for s in batched.trace if s.get("tool") == "search_text"]
+    plain_text = [s["args"]["query"] for s in plain.trace if s.get("tool") == "search_text"]
+    assert batched_text == plain_text  # the very rounds, searched as the rounds come
 
 
-def test_an_absent_object_costs_one_search(memory):
+def test_an_absent_object_searches_every_round(memory):
     r = ret(memory)
     res = answer_question(r, "Is there a tractor?")
     assert res.yes_no is False and res.rounds == 3
-    assert r.calls == 1  # three rephrasings, one Milvus call
+    assert r.calls == 3  # three rephrasings, each searched in its round
     rounds = [s for s in res.trace if s.get("tool") == "search_text"]
-    assert len(rounds) == 3 and all(s["prefetched"] for s in rounds)
+    assert len(rounds) == 3 and [s["args"]["query"] for s in rounds][0] == "Is there a tractor?"
