@@ -37,14 +37,22 @@ from services.qa.schemas import (
 
 
 class _EmptyTolerantRetriever:
-    """A retriever that reads a missing collection as an empty memory, not a server error.
+    """A request's retriever: a missing collection reads as an empty memory, and no read twice.
 
     A fresh stack whose memory was never written has no collections yet; a question to it
-    deserves ``unknown``, not a 500.
+    deserves ``unknown``, not a 500. Within one request the same read (same tool, query and
+    arguments; the filters are the request's) is answered from the first call's hits: the
+    family readers ask a source for the same target more than once (to learn the mission end,
+    then in the window; an anchor, then the subject), and on Milvus Lite each text search is a
+    pass over every row. A read is reused only when its arguments are identical, never by
+    truncating a wider one: tied scores (repeated captions) make a top-5 differ from the first
+    five of a top-200.
     """
 
     def __init__(self, inner: MemoryRetriever) -> None:
         self.inner = inner
+        self._seen: dict[tuple[Any, ...], list[Any]] = {}
+        self.reused = 0  # reads answered from this request's earlier identical read
 
     def _safe(self, fn: Any, *args: Any, **kwargs: Any) -> list[Any]:
         try:
@@ -57,12 +65,23 @@ class _EmptyTolerantRetriever:
                 return []
             raise
 
+    def _once(self, key: tuple[Any, ...], fn: Any, *args: Any, **kwargs: Any) -> list[Any]:
+        if key in self._seen:
+            self.reused += 1
+        else:
+            self._seen[key] = self._safe(fn, *args, **kwargs)
+        return list(self._seen[key])
+
+    def embed_many(self, queries: list[str]) -> None:
+        self.inner.embed_many(queries)
+
     def search_text(self, query: str, *, k: int) -> list[Any]:
-        return self._safe(self.inner.search_text, query, k=k)
+        return self._once(("text", query, k), self.inner.search_text, query, k=k)
 
     def search_text_many(self, queries: list[str], *, k: int) -> list[list[Any]]:
-        out = self._safe(self.inner.search_text_many, queries, k=k)
-        return out or [[] for _ in queries]
+        key = ("text_many", tuple(queries), k)
+        out = self._once(key, self.inner.search_text_many, queries, k=k)
+        return [list(r) for r in out] or [[] for _ in queries]
 
     def search_time_windows(
         self,
@@ -71,15 +90,18 @@ class _EmptyTolerantRetriever:
         limit: int,
         near: list[tuple[float, float, float]] | None = None,
     ) -> list:
-        return self._safe(self.inner.search_time_windows, windows, limit=limit, near=near)
+        key = ("time_windows", repr(windows), limit, repr(near))
+        return self._once(key, self.inner.search_time_windows, windows, limit=limit, near=near)
 
     def search_position(self, xyz: Any, *, k: int, radius_m: float | None = None) -> list[Any]:
-        return self._safe(self.inner.search_position, xyz, k=k, radius_m=radius_m)
+        key = ("position", repr(list(xyz)), k, radius_m)
+        return self._once(key, self.inner.search_position, xyz, k=k, radius_m=radius_m)
 
     def search_time(
         self, t0: float, t1: float, *, k: int, filters: MemoryFilter | None = None
     ) -> list[Any]:
-        return self._safe(self.inner.search_time, t0, t1, k=k, filters=filters)
+        key = ("time", t0, t1, k, repr(filters))
+        return self._once(key, self.inner.search_time, t0, t1, k=k, filters=filters)
 
 
 def memory_filter(request: AskRequest) -> MemoryFilter | None:
