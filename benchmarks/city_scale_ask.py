@@ -15,7 +15,12 @@ raw top-5 search (the floor ``/ask`` is a ratio to).
   confidence: everything else); ``--check PATH`` compares against such a file and exits 1 on
   any difference (a performance change must not change an answer). The committed
   ``results/city_scale_ask_answers_100000.json`` holds commit 8492b52's answers on seed 0.
-- Prints p50 / p99 wall and CPU ms of the agent and of embed + search, and their ratio.
+- ``--records PATH`` writes every full response (less timings); ``--compare PATH`` checks
+  this revision's against another's: the trace (which lists the reads, so a new query plan
+  changes it by design) aside, every response must be the same, a score moving by float
+  noise at most (a vector searched alone, not in a batch: ~1e-7); exits 1 otherwise.
+- Prints p50 / p99 wall and CPU ms of the agent and of embed + search, and their ratio, and
+  the text query vectors sent to Milvus per answer (the floor's own search not counted).
 - ``--profile PATH`` writes a cProfile of the agent's calls and prints the top functions.
 
     python -m benchmarks.city_scale_ask --frames 100000 --data /tmp/city-mem --answers a.json
@@ -134,8 +139,46 @@ def meter_reads(store: MemoryStore, server_pid: int, tally: dict[str, list[float
 
         return call
 
+    store._floor_search_text = store.search_text  # type: ignore[attr-defined]  # not metered
     for name in STORE_READS:
         setattr(store, name, wrap(name, getattr(store, name)))
+
+
+SCORE_NOISE = 1e-5  # a score computed in another BLAS kernel (batch of 1 vs of 3): ~1e-7
+
+
+def _close(a: Any, b: Any, key: str = "") -> bool:
+    """Equal, except that scores may differ by float noise."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], k) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y, key) for x, y in zip(a, b, strict=True))
+    if key == "score" and isinstance(a, float) and isinstance(b, float):
+        return abs(a - b) <= SCORE_NOISE
+    return bool(a == b)
+
+
+def compare_records(got: list[dict[str, Any]], want: list[dict[str, Any]]) -> dict[str, Any]:
+    """How ``got`` answers differ from ``want``: whole response, less trace, less score noise.
+
+    The trace lists the reads the agent made, so a change of plan changes it by design; what
+    must not change is the rest of the response (answer, evidence, objects, confidence), and
+    a score may move only by float noise (a vector searched alone, not in a batch).
+    """
+
+    def less_trace(r: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in r.items() if k != "trace"}
+
+    pairs = list(zip(got, want, strict=True))
+    return {
+        "n": len(pairs),
+        "identical": sum(a == b for a, b in pairs),
+        "identical_less_trace": sum(less_trace(a) == less_trace(b) for a, b in pairs),
+        "same_less_trace_and_score_noise": sum(
+            _close(less_trace(a), less_trace(b)) for a, b in pairs
+        ),
+        "differ": [a["question"] for a, b in pairs if not _close(less_trace(a), less_trace(b))],
+    }
 
 
 def digest(record: dict[str, Any]) -> dict[str, Any]:
@@ -188,11 +231,21 @@ def ask_all(
         t["ask_milvus_cpu"].append((cpu_s(server_pid) - m0) * 1000)
         answers.append({"question": q, **answer_record(result, q)})
         w0, c0, m0 = time.perf_counter(), time.thread_time(), cpu_s(server_pid)
-        store.search_text("global", embedder.encode_one(q), k=5)
+        getattr(store, "_floor_search_text", store.search_text)(
+            "global", embedder.encode_one(q), k=5
+        )
         t["floor"].append((time.perf_counter() - w0) * 1000)
         t["floor_cpu"].append((time.thread_time() - c0) * 1000)
         t["floor_milvus_cpu"].append((cpu_s(server_pid) - m0) * 1000)
     return answers, t
+
+
+def _commit() -> str:
+    import subprocess
+
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path.cwd(),
+                         capture_output=True, text=True, check=False)  # fmt: skip
+    return out.stdout.strip()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -204,6 +257,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="passes over the question list")
     ap.add_argument("--answers", type=Path, default=None)
     ap.add_argument("--check", type=Path, default=None)
+    ap.add_argument("--records", type=Path, default=None, help="write every full response")
+    ap.add_argument(
+        "--compare",
+        type=Path,
+        default=None,
+        help="compare with --records of another revision (trace and score noise aside)",
+    )
     ap.add_argument("--profile", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None, help="timings JSON")
     args = ap.parse_args(argv)
@@ -267,6 +327,9 @@ def main(argv: list[str] | None = None) -> int:
         }
         for k, v in sorted(reads.items())
     }
+    text = [v for k, v in reads.items() if k in ("search_text", "search_text_many")]
+    summary["text_query_vectors_per_question"] = round(sum(v[1] for v in text) / summary["n"], 2)
+    summary["git_commit"] = _commit()
     print(json.dumps(summary, indent=1))
     if args.out:
         args.out.write_text(json.dumps(summary, indent=2) + "\n")
@@ -275,6 +338,16 @@ def main(argv: list[str] | None = None) -> int:
         s = io.StringIO()
         pstats.Stats(prof, stream=s).sort_stats("cumulative").print_stats(45)
         print(s.getvalue()[:12000])
+    if args.records:
+        args.records.write_text(json.dumps(answers, indent=1) + "\n")
+    if args.compare:
+        cmp = compare_records(answers, json.loads(args.compare.read_text()))
+        print(f"compared with {args.compare}: {json.dumps(cmp)}")
+        if args.out:
+            summary["compared"] = {"with": str(args.compare), **cmp}
+            args.out.write_text(json.dumps(summary, indent=2) + "\n")
+        if cmp["differ"]:
+            return 1
     digests = [digest(a) for a in answers]
     if args.answers:
         args.answers.write_text(json.dumps(digests, indent=1) + "\n")
