@@ -14,7 +14,8 @@ raw top-5 search (the floor ``/ask`` is a ratio to).
   whole ``/ask`` response less its id, latencies and step timings (evidence, objects, trace,
   confidence: everything else); ``--check PATH`` compares against such a file and exits 1 on
   any difference (a performance change must not change an answer). The committed
-  ``results/city_scale_ask_answers_100000.json`` holds commit 8492b52's answers on seed 0.
+  ``results/city_scale_ask_answers_100000.json`` holds the lazy query plan's answers on seed 0
+  (their trace lists its reads; a change of plan compares with ``--records`` / ``--compare``).
 - ``--records PATH`` writes every full response (less timings); ``--compare PATH`` checks
   this revision's against another's: the trace (which lists the reads, so a new query plan
   changes it by design) aside, every response must be the same, a score moving by float
