@@ -8,6 +8,7 @@ raw pymilvus searches of 1, 2 and 3 stored vectors at k = 5 and k = 200, interle
 the Milvus Lite server's CPU time from ``/proc`` (10 ms ticks: sums over ``--repeat`` calls).
 
     python -m benchmarks.lite_batch_cost --data /tmp/city-mem --repeat 20 --out r.json
+    python -m benchmarks.lite_batch_cost --data /tmp/city-mem --blas-threads 0 1 0 1  # BLAS A/B
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,14 +35,10 @@ from services.memory.store import MemoryStore  # noqa: E402
 PREFIX = "cityask"
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Time raw searches of 1-3 vectors at two k, print server CPU ms per call and per vector."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, required=True, help="city_scale_ask's Milvus Lite dir")
-    ap.add_argument("--repeat", type=int, default=20)
-    ap.add_argument("--out", type=Path, default=None)
-    args = ap.parse_args(argv)
-    server = MilvusLiteServer(data_dir=args.data, port=free_port()).start(timeout_s=300)
+def measure(data_dir: Path, *, repeat: int, blas_threads: int) -> dict[str, Any]:
+    """One server on ``data_dir`` with ``blas_threads``: server CPU and wall of each kind."""
+    server = MilvusLiteServer(data_dir=data_dir, port=free_port(), blas_threads=blas_threads)
+    server.start(timeout_s=300)
     cells: dict[str, dict[str, list[float]]] = {}
     try:
         store = MemoryStore(connect(uri=server.uri, timeout_s=300.0), dim=384, prefix=PREFIX,
@@ -57,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             store.client.search(name, data=vecs[:nq], anns_field="embedding", limit=k,
                                 output_fields=fields)  # fmt: skip
         rng = np.random.default_rng(0)
-        for i in range(args.repeat):
+        for i in range(repeat):
             for nq, k in [plan[j] for j in rng.permutation(len(plan))]:  # interleaved
                 data = [vecs[(i * 3 + j) % len(vecs)] for j in range(nq)]
                 w0, m0 = time.perf_counter(), cpu_s(pid)
@@ -68,9 +66,9 @@ def main(argv: list[str] | None = None) -> int:
                 cell["cpu"].append((cpu_s(pid) - m0) * 1000)
     finally:
         server.stop()
-    summary = {
+    return {
         "rows": rows,
-        "repeat": args.repeat,
+        "blas_threads": blas_threads,
         "load_avg": os.getloadavg(),
         "cells": {
             key: {
@@ -83,7 +81,24 @@ def main(argv: list[str] | None = None) -> int:
             for key, c in sorted(cells.items())
         },
     }
-    print(json.dumps(summary, indent=1))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Time raw searches of 1-3 vectors at two k, print server CPU ms per call and per vector."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True, help="city_scale_ask's Milvus Lite dir")
+    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument(
+        "--blas-threads", type=int, nargs="+", default=[1],
+        help="one server per value, in this order (0: the BLAS default, a thread per core)",
+    )  # fmt: skip
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    runs = []
+    for n in args.blas_threads:
+        runs.append(measure(args.data, repeat=args.repeat, blas_threads=n))
+        print(json.dumps(runs[-1], indent=1), flush=True)
+    summary = {"repeat": args.repeat, "runs": runs}
     if args.out:
         args.out.write_text(json.dumps(summary, indent=2) + "\n")
     return 0

@@ -73,8 +73,9 @@ def attached_milvus(settings: Any) -> Iterator[str]:
             details={"backend": "milvus"},
         )
     server = MilvusLiteServer(
-        data_dir=milvus_dir, port=free_port(), fast_search=settings.milvus_lite_fast_search
-    )
+        data_dir=milvus_dir, port=free_port(), fast_search=settings.milvus_lite_fast_search,
+        blas_threads=settings.milvus_lite_blas_threads,
+    )  # fmt: skip
     try:
         server.start(log_path=settings.data_dir / "milvus-ask.log")
     except (RuntimeError, TimeoutError) as exc:

@@ -116,6 +116,7 @@ class LocalStack:
                 data_dir=s.milvus_data_dir,
                 port=s.milvus_port,
                 fast_search=s.milvus_lite_fast_search,
+                blas_threads=s.milvus_lite_blas_threads,
             )
             self.milvus.start(log_path=self.log_dir / "milvus.log")
         upgrade(s.database_url)

@@ -54,6 +54,14 @@ class Settings(BaseSettings):
         "result-identical executor (services/memory/lite_search.py) instead of its per-row "
         "Python one; false runs the stock server.",
     )
+    milvus_lite_blas_threads: int = Field(
+        default=0,
+        ge=0,
+        le=1024,
+        description="BLAS threads of the embedded Milvus Lite server; 0 (default) leaves the "
+        "BLAS its thread per core: faster searches on an idle host, while on a busy one 1 costs "
+        "less CPU and less wall time (docs/operations.md).",
+    )
     blob_root: Path | None = Field(
         default=None, description="Blob store root (default data_dir/blobs)."
     )

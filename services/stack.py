@@ -207,8 +207,9 @@ class Stack:
             self.notes.append(f"Milvus: reusing the server already on port {s.milvus_port}")
             return
         self.milvus = MilvusLiteServer(
-            data_dir=s.milvus_data_dir, port=s.milvus_port, fast_search=s.milvus_lite_fast_search
-        )
+            data_dir=s.milvus_data_dir, port=s.milvus_port, fast_search=s.milvus_lite_fast_search,
+            blas_threads=s.milvus_lite_blas_threads,
+        )  # fmt: skip
         self.milvus.start(log_path=self.log_dir / "milvus.log", timeout_s=self.start_timeout_s)
         assert self.milvus.process is not None
         self.children.append(

@@ -303,13 +303,14 @@ def execute_search_with_index(
         recall(n_seg, mt_vecs, valid(n_seg, mt_key[0], mt_key[1], mt_filter), None)
 
     project = _projector(project_record_fn, output_fields, pk_field, vector_field)
+    skip = _unprojected(project_record_fn, output_fields, pk_field, vector_field)
     n_seg = len(in_scope)
     results: list[list[dict]] = []
     for q in range(nq):
         hits = []
         for dist, source, lid in sorted(candidates[q])[:top_k]:
             if source < n_seg:
-                record = in_scope[source].row_to_dict(lid)
+                record = _row_dict(in_scope[source], lid, skip)
                 pk = record.get(pk_field) if pk_field in record else in_scope[source].pks[lid]
             else:
                 record = memtable.materialize_row(*mt_row_refs[lid])
@@ -317,6 +318,52 @@ def execute_search_with_index(
             hits.append({"id": pk, "distance": dist, "entity": project(record)})
         results.append(hits)
     return results
+
+
+def _unprojected(
+    project_record_fn: Callable[[dict], dict] | None,
+    output_fields: list[str] | None,
+    pk_field: str,
+    vector_field: str,
+) -> frozenset[str]:
+    """Columns a hit's projection drops anyway: the vector, unless it was asked for.
+
+    The stock result builder turns every column of a hit into Python objects, the 384 floats of
+    its vector included, then drops them: at top-200 that was most of a search's server time.
+    """
+    if project_record_fn is not None or not vector_field or vector_field == pk_field:
+        return frozenset()
+    if output_fields is not None and vector_field in output_fields:
+        return frozenset()
+    return frozenset({vector_field})
+
+
+def _row_dict(segment: Any, row: int, skip: frozenset[str]) -> dict:
+    """``Segment.row_to_dict`` less the columns in ``skip`` (same keys, same ``$meta`` rule)."""
+    if not skip:
+        return segment.row_to_dict(row)
+    table = segment.table
+    result: dict = {}
+    meta_raw = None
+    for name in table.schema.names:
+        if name == "_seq" or name in skip:
+            continue
+        val = table.column(name)[row].as_py()
+        if name == "$meta":
+            meta_raw = val
+        result[name] = val
+    if meta_raw is not None:
+        import json
+
+        meta = meta_raw
+        if isinstance(meta_raw, str):
+            try:
+                meta = json.loads(meta_raw)
+            except ValueError:  # json.JSONDecodeError is one
+                meta = None
+        if isinstance(meta, dict):
+            result.update(meta)
+    return result
 
 
 def _projector(

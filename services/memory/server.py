@@ -46,6 +46,7 @@ class MilvusLiteServer:
     host: str = "127.0.0.1"
     process: subprocess.Popen[bytes] | None = None
     fast_search: bool = True  # settings.milvus_lite_fast_search; see services.memory.lite_search
+    blas_threads: int = 0  # settings.milvus_lite_blas_threads (0: BLAS default); lite_server
 
     @property
     def uri(self) -> str:
@@ -57,6 +58,7 @@ class MilvusLiteServer:
         cmd = [sys.executable, "-m", "services.memory.lite_server"]
         if not self.fast_search:
             cmd.append("--stock-search")
+        cmd += ["--blas-threads", str(self.blas_threads)]
         log = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
         cmd += ["server", "--data-dir", str(self.data_dir), "--host", self.host]
         cmd += ["--port", str(self.port)]

@@ -10,6 +10,10 @@ and string primary keys — and the hits (ids, distances, entities, order) must 
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +24,8 @@ from milvus_lite.schema.types import CollectionSchema, DataType, FieldSchema
 from milvus_lite.search import assembler, bitmap, executor_indexed
 
 from services.memory import lite_search
+
+REPO = Path(__file__).resolve().parents[2]
 
 DIM = 8
 STOCK = executor_indexed.execute_search_with_index
@@ -110,13 +116,15 @@ def test_same_hits_as_stock_executor(
             {"partition_names": ["p1"]},
             {"expr": 'uav == "u3"', "partition_names": ["_default"]},
         ]
+        # the fields asked for: some scalars, every field (None), the vector among them
+        fields = (["uav", "t"], None, ["uav", "vec"])
         for case in cases:
-            for top_k in (1, 7, 60, 1000):
+            for i, top_k in enumerate((1, 7, 60, 1000)):
                 queries = rng.standard_normal((3, DIM)).astype(np.float32).tolist()
                 kw = dict(
                     query_vectors=queries,
                     top_k=top_k,
-                    output_fields=["uav", "t"],
+                    output_fields=fields[i % len(fields)],
                     anns_field="vec",
                     **case,
                 )
@@ -262,3 +270,26 @@ def test_a_truncated_index_sidecar_is_rebuilt_on_load(tmp_path: Path) -> None:
             assert len(sidecars[0].read_bytes()) > 90  # saved again, whole
         finally:
             db3.close()
+
+
+@pytest.mark.parametrize("flag", [["--blas-threads", "1"], ["--blas-threads", "2"], []])
+def test_server_process_limits_blas_threads(flag: list[str]) -> None:
+    """The server's BLAS runs on the threads asked for, seen from inside it; none: untouched."""
+    code = (
+        "import sys, json; from services.memory.lite_server import limit_blas; "
+        "args, n = limit_blas(sys.argv[1:]); from threadpoolctl import threadpool_info; "
+        "print(json.dumps([args, n, sorted({i['num_threads'] for i in threadpool_info() "
+        "if i['user_api'] == 'blas'})]))"
+    )
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "4", "OMP_NUM_THREADS": "4"}
+    out = subprocess.run(
+        [sys.executable, "-c", code, *flag, "server", "--port", "1"],
+        capture_output=True, text=True, check=True, env=env, cwd=REPO,
+    )  # fmt: skip
+    args, n, threads = json.loads(out.stdout.strip().splitlines()[-1])
+    want = int(flag[1]) if flag else 0
+    assert args == ["server", "--port", "1"] and n == want
+    if want:
+        assert threads == [want], threads
+    else:  # the environment's 4 stands (capped at the cores by some BLAS builds)
+        assert max(threads) > 1 or (os.cpu_count() or 1) == 1, threads
