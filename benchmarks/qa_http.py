@@ -12,7 +12,8 @@ by the upload itself; then every question of :mod:`simulator.questions_open` thr
 Seeds (fixed before measuring; none of them overlaps the in-process splits' report / confirm
 seeds of ``benchmarks/qa_open.py`` or the pre-registered block 7000–7099):
 
-- ``calibration`` 10–11: ``--calibrate`` asks with ``min_confidence`` 1.0, so every answer comes
+- ``calibration`` 10–17 (10–11 until 22 Dec 2026 16:18 UTC; 12–17 added, never used by any
+  other split, for issue 17's per-family maps, ~80 answers per family): ``--calibrate`` asks with ``min_confidence`` 1.0, so every answer comes
   back in ``best_guess`` with its raw score, and refits the isotonic map and the ``unknown``
   threshold (rule: the lowest threshold whose confidently-wrong rate on these seeds is ≤ 4 %,
   a margin under the 5 % target; ``qa_open.calibrate``) into ``services/qa/calibration.json``.
@@ -23,6 +24,8 @@ seeds of ``benchmarks/qa_open.py`` or the pre-registered block 7000–7099):
   calibration refit; 60–62 is re-measured beside it for comparison only.
 - ``fresh80`` 80–82 (committed 2026-12-22, before any run on it): the block for the count
   kind / confidence changes of issue 17's count work, measured once after the calibration refit.
+- ``fresh90`` 90–92 (committed 2026-12-22, before any run on it): the block for the calibration
+  split's extension to 10–17 (fit and threshold rule unchanged), measured once after the refit.
 - ``dev`` 0–2: what those changes were developed on (``--seeds`` picks a subset).
 
     nice -n 10 python -m benchmarks.qa_http --split calibration --calibrate
@@ -49,8 +52,9 @@ import httpx  # noqa: E402
 from benchmarks.qa_open import FRAMES_PER_UAV, PRESETS, calibrate, markdown, summarise  # noqa: E402
 
 SPLITS = {
-    "dev": [0, 1, 2], "calibration": [10, 11], "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
+    "dev": [0, 1, 2], "calibration": list(range(10, 18)), "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
     "fresh70": [70, 71, 72], "fresh80": [80, 81, 82],
+    "fresh90": [90, 91, 92],
 }  # fmt: skip
 BATCH = 100
 PORT_BASE = 18100  # this session's port range (181xx); --port-base for a second run beside it

@@ -41,11 +41,19 @@ def test_threshold_is_the_lowest_keeping_confidently_wrong_under_target(tmp_path
 
 def test_http_seed_blocks_are_disjoint_from_calibration_and_prereg() -> None:
     cal = set(SPLITS["calibration"])
-    for name in ("fresh50", "fresh60", "fresh70", "fresh80"):
+    for name in ("fresh50", "fresh60", "fresh70", "fresh80", "fresh90"):
         block = set(SPLITS[name])
         assert not block & cal
         assert not block & (set(IN_PROCESS["report"]) | set(IN_PROCESS["confirm"]))
         assert all(not 7000 <= s < 7100 for s in block)
+
+
+def test_calibration_split_and_fresh90_use_no_other_blocks_seeds() -> None:
+    cal = set(SPLITS["calibration"])
+    assert cal == set(range(10, 18)) and not cal & set(SPLITS["dev"])
+    assert not cal & (set(IN_PROCESS["report"]) | set(IN_PROCESS["confirm"]))
+    others = set().union(*(set(v) for k, v in SPLITS.items() if k != "fresh90"))
+    assert not set(SPLITS["fresh90"]) & others
 
 
 def test_nadir_boxes_travel_as_boxes() -> None:
