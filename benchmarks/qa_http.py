@@ -13,10 +13,11 @@ Seeds (fixed before measuring; none of them overlaps the in-process splits' repo
 seeds of ``benchmarks/qa_open.py`` or the pre-registered block 7000–7099):
 
 - ``calibration`` 10–17 (10–11 until 22 Dec 2026 16:18 UTC; 12–17 added, never used by any
-  other split, for issue 17's per-family maps, ~80 answers per family): ``--calibrate`` asks with ``min_confidence`` 1.0, so every answer comes
-  back in ``best_guess`` with its raw score, and refits the isotonic map and the ``unknown``
-  threshold (rule: the lowest threshold whose confidently-wrong rate on these seeds is ≤ 4 %,
-  a margin under the 5 % target; ``qa_open.calibrate``) into ``services/qa/calibration.json``.
+  other split, for issue 17's per-family maps, ~80 answers per family): ``--calibrate`` asks
+  with ``min_confidence`` 1.0, so every answer comes back in ``best_guess`` with its raw
+  score, and refits the isotonic map and the ``unknown`` threshold (rule: the lowest
+  threshold whose confidently-wrong rate on these seeds is ≤ 4 %, a margin under the 5 %
+  target; ``qa_open.calibrate``) into ``services/qa/calibration.json``.
 - ``fresh50`` 50–52 and ``fresh60`` 60–62: evaluation blocks, each measured once with the
   shipped default threshold.
 - ``fresh70`` 70–72 (committed 2026-12-22, session 11, before any run on it): the block for
@@ -52,8 +53,8 @@ import httpx  # noqa: E402
 from benchmarks.qa_open import FRAMES_PER_UAV, PRESETS, calibrate, markdown, summarise  # noqa: E402
 
 SPLITS = {
-    "dev": [0, 1, 2], "calibration": list(range(10, 18)), "fresh50": [50, 51, 52], "fresh60": [60, 61, 62],
-    "fresh70": [70, 71, 72], "fresh80": [80, 81, 82],
+    "dev": [0, 1, 2], "calibration": list(range(10, 18)), "fresh50": [50, 51, 52],
+    "fresh60": [60, 61, 62], "fresh70": [70, 71, 72], "fresh80": [80, 81, 82],
     "fresh90": [90, 91, 92],
 }  # fmt: skip
 BATCH = 100
