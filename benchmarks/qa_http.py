@@ -189,14 +189,15 @@ def run_seed(
 
 def at_threshold(rows: list[dict[str, Any]], table: dict[str, Any]) -> list[dict[str, Any]]:
     """Rows of a calibrating run (every answer withheld) as the refitted map and threshold
-    would have answered them: a withheld answer at or above the threshold is given."""
+    would have answered them: a withheld answer at or above the threshold (and above 0.0,
+    as ``confidence.finalise`` has it) is given."""
     from benchmarks.qa_open import calibrated_rows
 
     out = []
     for r, cal in zip(rows, calibrated_rows(rows, table).tolist(), strict=True):
         if r["type"] != "unknown":  # calibrated 1.0: answered even at min_confidence 1.0
             out.append(r)
-        elif r["withheld"] and cal >= table["unknown_below"]:
+        elif r["withheld"] and cal >= table["unknown_below"] and cal > 0.0:
             out.append({**r, "type": "answered", "correct": r["would_be_correct"]})
         else:
             out.append({**r, "type": "unknown"})

@@ -146,7 +146,10 @@ def finalise(
     raw = 0.0 if ans.confidence is None else float(ans.confidence)
     ans.confidence = calibrated(raw, family)
     limit = unknown_below() if threshold is None else threshold
-    if ans.type == "unknown" or ans.confidence >= limit:
+    # calibrated 0.0 is the fit's "never right": withheld even when the calibration's threshold
+    # is 0.0 (a caller's own threshold, e.g. the exam's 0.0, is applied as given)
+    never_right = threshold is None and ans.confidence <= 0.0
+    if ans.type == "unknown" or (ans.confidence >= limit and not never_right):
         return ans, {}
     guess = {
         "type": ans.type, "answer": ans.answer, "yes_no": ans.yes_no, "position": ans.position,
