@@ -188,8 +188,8 @@ def _frame_confidence(ans: ReaderAnswer, pool: _Pool) -> float:
     """Raw confidence of a frame-read answer: supporting frames, or a read memory for "no"."""
     if ans.type == "unknown":
         return 0.0
-    if ans.type == "yes_no" and not ans.yes_no:
-        return 0.8 if pool.items else 0.3
+    if ans.type == "yes_no" and not ans.yes_no:  # nothing read: no evidence either way
+        return 0.8 if pool.items else 0.0
     n = len(ans.supporting_ids)
     weak = 0.7 if ans.match == "weak" else 1.0
     return (1.0 - math.exp(-n / 2.0)) * weak

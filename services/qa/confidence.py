@@ -39,8 +39,9 @@ def presence(found: list[Any]) -> float:
 
 
 def absent(source: Any) -> float:
-    """Not seen: sure when the memory was read and holds frames, unsure when it was empty."""
-    return 0.8 if source.frames() else 0.3
+    """Not seen: sure when the memory was read and holds frames; no evidence either way when
+    the read found none (raw 0.0, which the calibration maps to 0.0: never given)."""
+    return 0.8 if source.frames() else 0.0
 
 
 NEAR_MISS_WEIGHT = 0.5  # a found instance not counted: how much its support moves the doubt
