@@ -39,8 +39,9 @@ def presence(found: list[Any]) -> float:
 
 
 def absent(source: Any) -> float:
-    """Not seen: sure when the memory was read and holds frames, unsure when it was empty."""
-    return 0.8 if source.frames() else 0.3
+    """Not seen: sure when the memory was read and holds frames; no evidence either way when
+    the read found none (raw 0.0, which the calibration maps to 0.0: never given)."""
+    return 0.8 if source.frames() else 0.0
 
 
 NEAR_MISS_WEIGHT = 0.5  # a found instance not counted: how much its support moves the doubt
@@ -146,7 +147,10 @@ def finalise(
     raw = 0.0 if ans.confidence is None else float(ans.confidence)
     ans.confidence = calibrated(raw, family)
     limit = unknown_below() if threshold is None else threshold
-    if ans.type == "unknown" or ans.confidence >= limit:
+    # calibrated 0.0 is the fit's "never right": withheld even when the calibration's threshold
+    # is 0.0 (a caller's own threshold, e.g. the exam's 0.0, is applied as given)
+    never_right = threshold is None and ans.confidence <= 0.0
+    if ans.type == "unknown" or (ans.confidence >= limit and not never_right):
         return ans, {}
     guess = {
         "type": ans.type, "answer": ans.answer, "yes_no": ans.yes_no, "position": ans.position,
