@@ -22,14 +22,17 @@ def freeze_when(
     """Step process group ``pgid`` until ``pred()`` is true; return with the group stopped.
 
     The caller resumes it with ``os.killpg(pgid, signal.SIGCONT)`` (or kills it). On timeout
-    the group is resumed and AssertionError names ``what``.
+    (AssertionError naming ``what``) or an error in ``pred`` the group is resumed first.
     """
     deadline = time.monotonic() + timeout_s
     os.killpg(pgid, signal.SIGSTOP)
-    while not pred():
-        if time.monotonic() > deadline:
+    try:
+        while not pred():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout_s}s waiting for {what}")
             os.killpg(pgid, signal.SIGCONT)
-            raise AssertionError(f"timed out after {timeout_s}s waiting for {what}")
+            time.sleep(slice_s)
+            os.killpg(pgid, signal.SIGSTOP)
+    except BaseException:  # resumed, so the fixtures' SIGTERM teardown is not left waiting
         os.killpg(pgid, signal.SIGCONT)
-        time.sleep(slice_s)
-        os.killpg(pgid, signal.SIGSTOP)
+        raise
